@@ -1,0 +1,87 @@
+"""Typed Go2 parameters, loaded from models/go2/go2.yaml."""
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+
+GO2_DIR = Path(__file__).resolve().parent.parent / "models" / "go2"
+GO2_YAML = GO2_DIR / "go2.yaml"
+
+
+@dataclasses.dataclass(kw_only=True)
+class Go2Limits:
+    vx_min: float = -0.5  # m/s
+    vx_max: float = 1.0  # m/s
+    vy_max: float = 0.3  # m/s, symmetric
+    wz_max: float = 1.0  # rad/s, symmetric
+    ax_max: float = 1.0  # m/s^2
+    ay_max: float = 0.6  # m/s^2
+    alpha_max: float = 2.0  # rad/s^2
+    jerk_max: float = 4.0  # m/s^3 and rad/s^3
+
+    def clamp(self, v: np.ndarray) -> np.ndarray:
+        """Clamps a body-frame command (vx, vy, wz); non-finite entries become 0."""
+        v = np.where(np.isfinite(v), v, 0.0)
+        return np.array([np.clip(v[0], self.vx_min, self.vx_max),
+                         np.clip(v[1], -self.vy_max, self.vy_max),
+                         np.clip(v[2], -self.wz_max, self.wz_max)])
+
+
+@dataclasses.dataclass(kw_only=True)
+class CameraMount:
+    x: float = 0.30  # m, forward of the base centre
+    y: float = 0.0  # m, left
+    z: float = 0.45  # m above the floor
+    pitch_deg: float = 0.0  # positive looks down
+    width: int = 640  # px
+    height: int = 480  # px
+    hfov_deg: float = 69.0  # horizontal field of view
+    depth_min: float = 0.2  # m
+    depth_max: float = 5.0  # m
+
+    def intrinsics(self, width: int | None = None, height: int | None = None) -> np.ndarray:
+        """Pinhole K for the given resolution (square pixels, principal point at the centre)."""
+        w = self.width if width is None else width
+        h = self.height if height is None else height
+        f = (w / 2) / math.tan(math.radians(self.hfov_deg) / 2)
+        return np.array([[f, 0, w / 2], [0, f, h / 2], [0, 0, 1.0]])
+
+    def vfov_rad(self, width: int | None = None, height: int | None = None) -> float:
+        K = self.intrinsics(width, height)
+        h = self.height if height is None else height
+        return 2 * math.atan((h / 2) / K[1, 1])
+
+    def X_BC(self) -> np.ndarray:
+        """4x4 pose of the camera frame C (Drake: x right, y down, z forward) in the base frame B.
+
+        B sits on the floor under the base centre, x forward, z up.
+        """
+        # C axes expressed in B for zero pitch: z_C = x_B, x_C = -y_B, y_C = -z_B.
+        R0 = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+        p = math.radians(self.pitch_deg)
+        # Pitch down = rotate about the camera's x axis by -p (y down, z forward).
+        Rx = np.array([[1, 0, 0], [0, math.cos(p), math.sin(p)], [0, -math.sin(p), math.cos(p)]])
+        X = np.eye(4)
+        X[:3, :3] = R0 @ Rx
+        X[:3, 3] = [self.x, self.y, self.z]
+        return X
+
+
+@dataclasses.dataclass(kw_only=True)
+class Go2Params:
+    body_length: float = 0.70  # m
+    body_width: float = 0.31  # m
+    body_height: float = 0.40  # m
+    mass: float = 15.0  # kg
+    planning_radius: float = 0.35  # m, r_robot
+    limits: Go2Limits = dataclasses.field(default_factory=Go2Limits)
+    navigation_speed: float = 0.5  # m/s cap used by the navigator
+    response_time_constant: float = 0.1  # s, first-order velocity tracking
+    camera: CameraMount = dataclasses.field(default_factory=CameraMount)
+
+
+def load_go2_params(path: str | Path = GO2_YAML) -> Go2Params:
+    return yaml_load_typed(schema=Go2Params, filename=str(path))
