@@ -1,0 +1,249 @@
+"""Observation-based value map over candidate waypoints (paper Appendix D, "Observation-based map").
+
+    m̄_t(p) = N( m_act(p) + m_sem(p) + m_traj(p) + m_heu(p) ),   p ∈ P_t
+
+with N(x)(p) = (x(p) − min_q x(q)) / (max_q x(q) − min_q x(q) + ε) over the candidates P_t.
+Each component is normalised with N(·) before the (weighted) sum, as the issue specifies.
+
+The paper leaves the components' exact form open ("m_act encodes the next high-level action
+sector or frontier preference, m_traj discourages revisits, m_sem favours proximity to observed
+landmarks, m_heu projects the multimodal planner's predicted direction"). Our choices, each with
+its radius/weight in :class:`ValueMapParams` (BUILD_NOTES.md, "Observation value map"):
+
+- m_act(p)  = Σ_f log(1 + |f|) · exp(−‖p − c_f‖² / 2σ_act²) · exp(−‖p − x_t‖ / ℓ_travel)
+              (frontier preference with a travel discount; |f| = frontier size in cells)
+- m_sem(p)  = Σ_g rel(y*, ℓ_g) · exp(−‖p − μ_g‖² / 2 r_sem²) over observed landmark cells g
+              (rel = the language prior; landmarks named in the instruction get rel = 1)
+- m_traj(p) = −Σ_h exp(−‖p − x_h‖² / 2σ_traj²) over the trajectory history
+- m_heu(p)  = max(0, cos∠(p − x_t, d_t)) with d_t the predicted direction: a direction hint if
+              one is given (e.g. the optional LLM adapter), otherwise the direction of the most
+              relevant landmark seen so far, otherwise the robot's heading. The GPT-4o planner of
+              the paper is not available offline; this is a stand-in and is named as such.
+
+Everything is a pure function on numpy arrays; the LeafSystem lives in navigator_system.py.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
+
+EPS = 1e-6
+
+
+def normalize(x: np.ndarray, eps: float = EPS) -> np.ndarray:
+    """The paper's N(·) over the candidate set. All-equal input maps to 0 (never NaN)."""
+    x = np.asarray(x, float)
+    if x.size == 0:
+        return x.copy()
+    finite = np.isfinite(x)
+    if not finite.all():  # a non-finite score counts as the worst finite one
+        x = np.where(finite, x, x[finite].min() if finite.any() else 0.0)
+    lo, hi = float(x.min()), float(x.max())
+    return (x - lo) / (hi - lo + eps)
+
+
+@dataclasses.dataclass(kw_only=True)
+class ValueMapParams:
+    lattice_spacing: float = 0.5  # m, spacing of the lattice of candidate waypoints
+    candidate_radius: float = 6.0  # m, candidates within this distance of the robot
+    max_candidates: int = 600  # cap (nearest first) to bound the cost of one decision
+    robot_radius: float = 0.35  # m, inflation for "navigable"
+    frontier_snap: float = 1.0  # m, frontier centroids snap to a reachable cell this close
+    w_act: float = 1.0  # weight of N(m_act) in the sum
+    w_sem: float = 1.0  # weight of N(m_sem)
+    w_traj: float = 1.0  # weight of N(m_traj)
+    w_heu: float = 1.0  # weight of N(m_heu)
+    sigma_act: float = 1.0  # m, frontier kernel width (the paper's r = 1.0 m)
+    travel_length: float = 4.0  # m, ℓ_travel: travel discount length of m_act
+    r_sem: float = 1.0  # m, landmark kernel width (DESIGN.md r_sem)
+    landmark_cell: float = 0.25  # m, observed landmarks are binned to cells of this size
+    sigma_traj: float = 0.75  # m, revisit kernel width
+    history_stride: float = 0.25  # m, history points closer than this are merged
+    instruction_landmark_rel: float = 1.0  # relevance given to landmarks named in the instruction
+
+
+@dataclasses.dataclass(kw_only=True)
+class Candidates:
+    xy: np.ndarray  # (P, 2) world xy
+    is_frontier: np.ndarray  # (P,) bool
+    distance: np.ndarray  # (P,) straight-line distance from the robot (m)
+
+
+def traversable_mask(occ: OccupancyMap, robot_radius: float, visited_xy: np.ndarray | None = None) -> np.ndarray:
+    """Cells where the base centre may be: observed FREE (or driven over), clear of obstacles by
+    the robot radius. Unknown space is never traversable here."""
+    free = occ.cells == FREE
+    if visited_xy is not None and len(visited_xy):
+        r, c = occ.world_to_cell(np.asarray(visited_xy, float).reshape(-1, 2))
+        ok = occ.in_bounds(r, c)
+        free = free.copy()
+        free[r[ok], c[ok]] = True
+    obstacle = ((occ.cells == OCCUPIED) | (occ.cells == NEGATIVE)).astype(np.uint8)
+    if obstacle.any():
+        dist = cv2.distanceTransform(1 - obstacle, cv2.DIST_L2, 5) * occ.resolution
+        return free & (dist > robot_radius)
+    return free
+
+
+def reachable_mask(trav: np.ndarray, occ: OccupancyMap, robot_xy) -> np.ndarray:
+    """The connected component of traversable cells that contains (or is nearest to) the robot."""
+    n, lab = cv2.connectedComponents(trav.astype(np.uint8), connectivity=8)
+    r, c = occ.world_to_cell(np.asarray(robot_xy, float))
+    if not occ.in_bounds(r, c):
+        return np.zeros_like(trav)
+    if lab[r, c] == 0:
+        # Robot cell not traversable (e.g. hugging an obstacle): take the nearest component.
+        w = int(round(1.0 / occ.resolution))
+        r0, r1 = max(0, r - w), min(trav.shape[0], r + w + 1)
+        c0, c1 = max(0, c - w), min(trav.shape[1], c + w + 1)
+        win = lab[r0:r1, c0:c1]
+        if not (win > 0).any():
+            return np.zeros_like(trav)
+        rr, cc = np.nonzero(win > 0)
+        k = np.argmin((rr + r0 - r) ** 2 + (cc + c0 - c) ** 2)
+        return lab == win[rr[k], cc[k]]
+    return lab == lab[r, c]
+
+
+def _snap_to_mask(mask: np.ndarray, occ: OccupancyMap, xy: np.ndarray, radius: float) -> np.ndarray | None:
+    r, c = occ.world_to_cell(xy)
+    w = int(math.ceil(radius / occ.resolution))
+    r0, r1 = max(0, r - w), min(mask.shape[0], r + w + 1)
+    c0, c1 = max(0, c - w), min(mask.shape[1], c + w + 1)
+    if r0 >= r1 or c0 >= c1:
+        return None
+    rr, cc = np.nonzero(mask[r0:r1, c0:c1])
+    if len(rr) == 0:
+        return None
+    d2 = (rr + r0 - r) ** 2 + (cc + c0 - c) ** 2
+    k = int(np.argmin(d2))
+    if d2[k] > w * w:
+        return None
+    return occ.cell_to_world(rr[k] + r0, cc[k] + c0)
+
+
+def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier_xy: np.ndarray,
+                    params: ValueMapParams) -> Candidates:
+    """P_t: reachable cells on a lattice within candidate_radius, plus snapped frontier centroids."""
+    robot_xy = np.asarray(robot_xy, float)
+    s = params.lattice_spacing
+    R = params.candidate_radius
+    gx = np.arange(math.floor((robot_xy[0] - R) / s), math.ceil((robot_xy[0] + R) / s) + 1) * s
+    gy = np.arange(math.floor((robot_xy[1] - R) / s), math.ceil((robot_xy[1] + R) / s) + 1) * s
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.stack([X.ravel(), Y.ravel()], -1)
+    pts = pts[np.linalg.norm(pts - robot_xy, axis=1) <= R]
+    r, c = occ.world_to_cell(pts)
+    ok = occ.in_bounds(r, c)
+    pts, r, c = pts[ok], r[ok], c[ok]
+    pts = pts[reachable[r, c]]
+    flags = [np.zeros(len(pts), bool)]
+    out = [pts]
+    snapped = []
+    for f in np.asarray(frontier_xy, float).reshape(-1, 2):
+        p = _snap_to_mask(reachable, occ, f, params.frontier_snap)
+        if p is not None:
+            snapped.append(p)
+    if snapped:
+        out.append(np.asarray(snapped))
+        flags.append(np.ones(len(snapped), bool))
+    xy = np.concatenate(out) if out else np.zeros((0, 2))
+    is_f = np.concatenate(flags)
+    dist = np.linalg.norm(xy - robot_xy, axis=1) if len(xy) else np.zeros(0)
+    if len(xy) > params.max_candidates:  # keep all frontiers, then the nearest lattice points
+        order = np.lexsort((dist, ~is_f))[:params.max_candidates]
+        xy, is_f, dist = xy[order], is_f[order], dist[order]
+    return Candidates(xy=xy, is_frontier=is_f, distance=dist)
+
+
+def _gauss_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
+    if len(q) == 0 or len(p) == 0:
+        return np.zeros(len(p))
+    d2 = ((p[:, None, :] - q[None, :, :]) ** 2).sum(-1)
+    return np.exp(-d2 / (2 * sigma * sigma)) @ w
+
+
+def bin_landmarks(xy: np.ndarray, labels: np.ndarray, rel_by_label: np.ndarray, cell: float):
+    """Bins landmark points to 2D cells; each cell keeps its most relevant label's relevance.
+
+    Returns (cell centres (M, 2), weights (M,), labels (M,)). Binning makes m_sem independent of
+    how densely a landmark was observed (voxel counts)."""
+    xy = np.asarray(xy, float).reshape(-1, 2)
+    labels = np.asarray(labels, int).reshape(-1)
+    if len(xy) == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, int)
+    w = rel_by_label[np.clip(labels, 0, len(rel_by_label) - 1)]
+    keep = w > 0
+    xy, labels, w = xy[keep], labels[keep], w[keep]
+    if len(xy) == 0:
+        return np.zeros((0, 2)), np.zeros(0), np.zeros(0, int)
+    key = np.floor(xy / cell).astype(np.int64)
+    k = key[:, 0] * 1_000_003 + key[:, 1]
+    order = np.lexsort((-w, k))  # per cell, most relevant first
+    k_sorted = k[order]
+    first = np.r_[True, k_sorted[1:] != k_sorted[:-1]]
+    idx = order[first]
+    centres = (key[idx] + 0.5) * cell
+    return centres, w[idx], labels[idx]
+
+
+@dataclasses.dataclass(kw_only=True)
+class ObservationValueMap:
+    candidates: Candidates
+    m_act: np.ndarray
+    m_sem: np.ndarray
+    m_traj: np.ndarray
+    m_heu: np.ndarray
+    m_bar: np.ndarray  # N(weighted sum of the normalised components)
+    heuristic_direction: np.ndarray  # (2,) unit vector used by m_heu
+    heuristic_source: str  # "hint" | "landmark" | "heading"
+
+
+def observation_value_map(*, candidates: Candidates, robot_xy, robot_yaw: float,
+                          frontier_xy: np.ndarray, frontier_size: np.ndarray,
+                          landmark_xy: np.ndarray, landmark_w: np.ndarray,
+                          history_xy: np.ndarray, direction_hint: np.ndarray | None,
+                          params: ValueMapParams) -> ObservationValueMap:
+    p = candidates.xy
+    robot_xy = np.asarray(robot_xy, float)
+    frontier_xy = np.asarray(frontier_xy, float).reshape(-1, 2)
+    fw = np.log1p(np.asarray(frontier_size, float).reshape(-1))
+    travel = np.exp(-candidates.distance / params.travel_length)
+    m_act = _gauss_sum(p, frontier_xy, fw, params.sigma_act) * travel
+    m_sem = _gauss_sum(p, np.asarray(landmark_xy).reshape(-1, 2), np.asarray(landmark_w), params.r_sem)
+    m_traj = -_gauss_sum(p, np.asarray(history_xy, float).reshape(-1, 2),
+                         np.ones(len(np.asarray(history_xy).reshape(-1, 2))), params.sigma_traj)
+    # Predicted direction d_t.
+    if direction_hint is not None and np.all(np.isfinite(direction_hint)) and np.linalg.norm(direction_hint) > 0:
+        d, src = np.asarray(direction_hint, float) / np.linalg.norm(direction_hint), "hint"
+    elif len(landmark_w) and float(np.max(landmark_w)) > 0:
+        k = int(np.argmax(landmark_w))
+        v = np.asarray(landmark_xy)[k] - robot_xy
+        n = np.linalg.norm(v)
+        d, src = (v / n, "landmark") if n > 1e-6 else (np.array([math.cos(robot_yaw), math.sin(robot_yaw)]), "heading")
+    else:
+        d, src = np.array([math.cos(robot_yaw), math.sin(robot_yaw)]), "heading"
+    v = p - robot_xy
+    n = np.linalg.norm(v, axis=1)
+    cos = np.where(n > 1e-6, (v @ d) / np.maximum(n, 1e-6), 0.0)
+    m_heu = np.maximum(0.0, cos)
+    total = (params.w_act * normalize(m_act) + params.w_sem * normalize(m_sem)
+             + params.w_traj * normalize(m_traj) + params.w_heu * normalize(m_heu))
+    return ObservationValueMap(candidates=candidates, m_act=m_act, m_sem=m_sem, m_traj=m_traj, m_heu=m_heu,
+                               m_bar=normalize(total), heuristic_direction=d, heuristic_source=src)
+
+
+def thin_history(history_xy: np.ndarray, stride: float) -> np.ndarray:
+    """Keeps history points at least `stride` apart (bounded cost of m_traj)."""
+    h = np.asarray(history_xy, float).reshape(-1, 2)
+    if len(h) == 0:
+        return h
+    key = np.floor(h / stride).astype(np.int64)
+    _, idx = np.unique(key, axis=0, return_index=True)
+    return h[np.sort(idx)]

@@ -1,0 +1,162 @@
+"""Waypoint selection: p*_t = argmax_{p ∈ P_t} m_aff(p), with hysteresis and the STOP rule.
+
+    m_aff(p) = β · m̄(p) + (1 − β) · m_FA(p)       (paper Eq. affordance fusion)
+
+Without a valid FAVM (no imagination, or none fresh enough) m_aff = m̄. The waypoint change
+rate counts decisions where argmax m_aff differs from argmax m̄ (paper Table 2).
+
+STOP is decided from observed, verified target evidence only: imagined evidence can move the
+waypoint but can never stop the robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from systems.types import OccupancyMap
+
+
+@dataclasses.dataclass(kw_only=True)
+class SelectorParams:
+    beta: float = 0.5  # β: observation/future balance (paper Table 4)
+    hysteresis: float = 0.10  # keep the current waypoint unless another beats it by this margin
+    reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
+    stop_distance: float = 0.8  # m, STOP when the base is this close (horizontal) to target points
+    target_goal_radius: float = 0.8  # m, target goal: a reachable point this close to the target
+    target_approach_radius: float = 3.0  # m, else the reachable point nearest to the target within this
+    match_radius: float = 0.5  # m, previous goal ↔ candidate association for hysteresis
+
+
+@dataclasses.dataclass(kw_only=True)
+class SelectorState:
+    goal_xy: np.ndarray | None = None
+    goal_kind: str = "none"  # "explore" | "target" | "none"
+    stop: bool = False
+    decisions: int = 0
+    favm_decisions: int = 0  # decisions where a valid FAVM was fused
+    waypoint_changes: int = 0  # of those, argmax m_aff != argmax m̄
+    no_candidate_decisions: int = 0
+
+
+@dataclasses.dataclass(kw_only=True)
+class Decision:
+    goal_xy: np.ndarray | None
+    goal_kind: str
+    stop: bool
+    m_aff: np.ndarray  # (P,)
+    best_index: int  # argmax m_aff (−1 if no candidates)
+    best_index_obs: int  # argmax m̄
+    changed_by_favm: bool
+    reason: str
+
+
+def fuse_affordance(m_bar: np.ndarray, m_fa: np.ndarray | None, beta: float) -> np.ndarray:
+    if m_fa is None:
+        return np.asarray(m_bar, float).copy()
+    m_fa = np.asarray(m_fa, float)
+    if m_fa.shape != np.shape(m_bar) or not np.all(np.isfinite(m_fa)):
+        raise ValueError("FAVM scores must be finite and match the candidate set")
+    return beta * np.asarray(m_bar, float) + (1.0 - beta) * m_fa
+
+
+def _nearest_in_mask(mask: np.ndarray, occ: OccupancyMap, points_xy: np.ndarray, radius: float,
+                     robot_xy: np.ndarray) -> np.ndarray | None:
+    """The mask cell within `radius` of any of the points that is nearest to those points
+    (ties: nearest to the robot)."""
+    pts = np.asarray(points_xy, float).reshape(-1, 2)
+    if len(pts) == 0:
+        return None
+    lo = pts.min(0) - radius
+    hi = pts.max(0) + radius
+    r0, c0 = occ.world_to_cell(lo)
+    r1, c1 = occ.world_to_cell(hi)
+    r0, c0 = max(0, int(r0)), max(0, int(c0))
+    r1, c1 = min(mask.shape[0] - 1, int(r1)), min(mask.shape[1] - 1, int(c1))
+    if r0 > r1 or c0 > c1:
+        return None
+    rr, cc = np.nonzero(mask[r0:r1 + 1, c0:c1 + 1])
+    if len(rr) == 0:
+        return None
+    cells = occ.cell_to_world(rr + r0, cc + c0)
+    if len(pts) > 256:  # bound the cost: a subsample of target points is enough
+        pts = pts[np.linspace(0, len(pts) - 1, 256).astype(int)]
+    d = np.sqrt(((cells[:, None, :] - pts[None, :, :]) ** 2).sum(-1)).min(1)
+    ok = d <= radius
+    if not ok.any():
+        return None
+    cells, d = cells[ok], d[ok]
+    score = d + 1e-3 * np.linalg.norm(cells - robot_xy, axis=1)
+    return cells[int(np.argmin(score))]
+
+
+def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: np.ndarray,
+                    m_fa: np.ndarray | None, robot_xy, target_points_xy: np.ndarray | None,
+                    reachable: np.ndarray, occ: OccupancyMap,
+                    params: SelectorParams) -> tuple[SelectorState, Decision]:
+    """One decision. Pure: returns the new selector state and the decision."""
+    robot_xy = np.asarray(robot_xy, float)
+    st = dataclasses.replace(state, decisions=state.decisions + 1)
+    cand = np.asarray(candidates_xy, float).reshape(-1, 2)
+    m_aff = fuse_affordance(m_bar, m_fa, params.beta) if len(cand) else np.zeros(0)
+    best = int(np.argmax(m_aff)) if len(cand) else -1
+    best_obs = int(np.argmax(m_bar)) if len(cand) else -1
+    changed = False
+    if m_fa is not None and len(cand):
+        st.favm_decisions += 1
+        changed = best != best_obs
+        st.waypoint_changes += int(changed)
+
+    # 1) Verified target: STOP if close enough, else go to it.
+    if target_points_xy is not None and len(target_points_xy):
+        tp = np.asarray(target_points_xy, float).reshape(-1, 2)
+        if float(np.min(np.linalg.norm(tp - robot_xy, axis=1))) <= params.stop_distance:
+            st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()
+            return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
+                                best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
+                                reason="target within stop distance")
+        goal = _nearest_in_mask(reachable, occ, tp, params.target_goal_radius, robot_xy)
+        reason = "verified target"
+        if goal is None:
+            goal = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)
+            reason = "verified target (approach: no reachable point within goal radius yet)"
+        if goal is not None:
+            st.goal_kind, st.goal_xy = "target", goal
+            return st, Decision(goal_xy=goal, goal_kind="target", stop=False, m_aff=m_aff, best_index=best,
+                                best_index_obs=best_obs, changed_by_favm=changed, reason=reason)
+
+    # 2) Exploration: argmax m_aff with hysteresis.
+    if best < 0:
+        st.no_candidate_decisions += 1
+        keep = st.goal_xy if st.goal_kind == "explore" else None
+        return st, Decision(goal_xy=keep, goal_kind="explore" if keep is not None else "none", stop=False,
+                            m_aff=m_aff, best_index=-1, best_index_obs=-1, changed_by_favm=False,
+                            reason="no candidates")
+    choice = best
+    if st.goal_kind == "explore" and st.goal_xy is not None:
+        if np.linalg.norm(st.goal_xy - robot_xy) > params.reach_radius:
+            d = np.linalg.norm(cand - st.goal_xy, axis=1)
+            j = int(np.argmin(d))
+            if d[j] <= params.match_radius and m_aff[j] >= m_aff[best] - params.hysteresis:
+                choice = j
+    # Never choose a waypoint already reached when something else exists.
+    if np.linalg.norm(cand[choice] - robot_xy) <= params.reach_radius and len(cand) > 1:
+        far = np.linalg.norm(cand - robot_xy, axis=1) > params.reach_radius
+        if far.any():
+            masked = np.where(far, m_aff, -np.inf)
+            choice = int(np.argmax(masked))
+    st.goal_kind, st.goal_xy = "explore", cand[choice].copy()
+    return st, Decision(goal_xy=st.goal_xy, goal_kind="explore", stop=False, m_aff=m_aff, best_index=best,
+                        best_index_obs=best_obs, changed_by_favm=changed,
+                        reason="hysteresis" if choice != best else "argmax")
+
+
+def waypoint_change_rate(state: SelectorState) -> float:
+    return state.waypoint_changes / state.favm_decisions if state.favm_decisions else 0.0
+
+
+def heading_to(xy_from, xy_to) -> float:
+    d = np.asarray(xy_to, float) - np.asarray(xy_from, float)
+    return math.atan2(d[1], d[0])

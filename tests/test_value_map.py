@@ -1,0 +1,137 @@
+"""Observation value map and waypoint selector (pure cores)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from systems.types import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from systems.value_map import (Candidates, ValueMapParams, bin_landmarks, make_candidates, normalize,
+                               observation_value_map, reachable_mask, thin_history, traversable_mask)
+from systems.waypoint_selector import (SelectorParams, SelectorState, fuse_affordance, select_waypoint,
+                                       waypoint_change_rate)
+
+
+def _room(free_box=(0, 0, 6, 6), wall_x=None, res=0.1):
+    """10 m x 10 m map, origin (-2, -2); FREE inside free_box, UNKNOWN elsewhere."""
+    occ = OccupancyMap(origin=(-2.0, -2.0), resolution=res, cells=np.zeros((100, 100), np.uint8),
+                       explored=np.zeros((100, 100), bool))
+    x0, y0, x1, y1 = free_box
+    c = occ.cell_to_world(*np.mgrid[0:100, 0:100])
+    inside = (c[..., 0] >= x0) & (c[..., 0] <= x1) & (c[..., 1] >= y0) & (c[..., 1] <= y1)
+    occ.cells[inside] = FREE
+    if wall_x is not None:
+        occ.cells[inside & (np.abs(c[..., 0] - wall_x) < 0.1)] = OCCUPIED
+    return occ
+
+
+def test_normalize_is_the_papers_N_and_degenerate_safe():
+    x = np.array([1.0, 3.0, 2.0])
+    assert np.allclose(normalize(x), (x - 1) / (2 + 1e-6))
+    z = normalize(np.full(5, 7.0))
+    assert np.all(z == 0) and np.all(np.isfinite(z))
+    assert normalize(np.zeros(0)).size == 0
+    y = normalize(np.array([np.nan, 1.0, 2.0]))
+    assert np.all(np.isfinite(y)) and y[0] == 0.0
+
+
+def test_candidates_are_reachable_free_lattice_points_plus_frontiers():
+    occ = _room(wall_x=3.0)  # wall across the room at x = 3 splits it in two
+    params = ValueMapParams(robot_radius=0.3)
+    trav = traversable_mask(occ, params.robot_radius)
+    reach = reachable_mask(trav, occ, (1.0, 1.0))
+    cand = make_candidates(occ, reach, (1.0, 1.0), np.array([[2.0, 6.05]]), params)
+    assert len(cand.xy) > 10
+    assert np.all(cand.xy[:, 0] < 3.0 - 0.3)  # nothing beyond the wall
+    assert np.all(np.linalg.norm(cand.xy - [1.0, 1.0], axis=1) <= 6.0 + 1e-9)
+    assert cand.is_frontier.sum() == 1
+    assert np.linalg.norm(cand.xy[cand.is_frontier][0] - [2.0, 6.0]) < 0.5
+    # Lattice points are multiples of 0.5 m.
+    lat = cand.xy[~cand.is_frontier]
+    assert np.allclose(np.round(lat / 0.5) * 0.5, lat)
+
+
+def test_components_prefer_what_they_should():
+    params = ValueMapParams()
+    cand = Candidates(xy=np.array([[0.0, 2.0], [2.0, 0.0], [-2.0, 0.0]]), is_frontier=np.zeros(3, bool),
+                      distance=np.full(3, 2.0))
+    vm = observation_value_map(
+        candidates=cand, robot_xy=(0, 0), robot_yaw=0.0,
+        frontier_xy=np.array([[0.0, 2.5]]), frontier_size=np.array([50]),
+        landmark_xy=np.array([[2.0, 0.5]]), landmark_w=np.array([0.9]),
+        history_xy=np.array([[-2.0, 0.0], [-1.5, 0.0]]), direction_hint=None, params=params)
+    assert np.argmax(vm.m_act) == 0  # nearest the frontier
+    assert np.argmax(vm.m_sem) == 1  # nearest the relevant landmark
+    assert np.argmin(vm.m_traj) == 2  # revisit penalty where we have been
+    assert vm.heuristic_source == "landmark" and np.argmax(vm.m_heu) == 1
+    assert vm.m_bar.min() == 0.0 and vm.m_bar.max() <= 1.0 and np.all(np.isfinite(vm.m_bar))
+    # Hand-computed m_act for candidate 0: log(1+50) * exp(-0.25/2) * exp(-2/4).
+    assert vm.m_act[0] == pytest.approx(math.log(51) * math.exp(-0.125) * math.exp(-0.5))
+    # An explicit direction hint overrides the landmark direction.
+    vm2 = observation_value_map(
+        candidates=cand, robot_xy=(0, 0), robot_yaw=0.0, frontier_xy=np.zeros((0, 2)), frontier_size=np.zeros(0),
+        landmark_xy=np.zeros((0, 2)), landmark_w=np.zeros(0), history_xy=np.zeros((0, 2)),
+        direction_hint=np.array([-1.0, 0.0]), params=params)
+    assert vm2.heuristic_source == "hint" and np.argmax(vm2.m_heu) == 2
+    # No information at all: everything is 0, nothing is NaN.
+    assert np.all(vm2.m_act == 0) and np.all(np.isfinite(vm2.m_bar))
+
+
+def test_bin_landmarks_keeps_most_relevant_per_cell():
+    rel = np.zeros(50)
+    rel[6], rel[9] = 0.8, 0.3
+    xy = np.array([[0.1, 0.1], [0.12, 0.1], [0.2, 0.2], [5.0, 5.0], [9.0, 9.0]])
+    lab = np.array([9, 6, 9, 9, 1])
+    c, w, l = bin_landmarks(xy, lab, rel, 0.25)
+    assert len(c) == 2 and sorted(w.tolist()) == [0.3, 0.8]
+    assert l[np.argmax(w)] == 6
+
+
+def test_thin_history():
+    h = np.array([[0, 0], [0.01, 0], [0.5, 0], [0.51, 0.0]])
+    assert len(thin_history(h, 0.25)) == 2
+
+
+def _decide(state, cand, m_bar, m_fa=None, robot=(0, 0), targets=None, occ=None):
+    occ = occ or _room(free_box=(-2, -2, 8, 8))
+    reach = traversable_mask(occ, 0.3)
+    return select_waypoint(state, candidates_xy=cand, m_bar=np.asarray(m_bar, float), m_fa=m_fa,
+                           robot_xy=np.asarray(robot, float), target_points_xy=targets, reachable=reach,
+                           occ=occ, params=SelectorParams())
+
+
+def test_selector_argmax_hysteresis_and_change_rate():
+    cand = np.array([[3.0, 0.0], [0.0, 3.0]])
+    st, d = _decide(SelectorState(), cand, [1.0, 0.5])
+    assert np.allclose(d.goal_xy, [3, 0]) and d.reason == "argmax"
+    # The other candidate becomes slightly better: hysteresis keeps the goal.
+    st, d = _decide(st, cand, [0.95, 1.0])
+    assert np.allclose(d.goal_xy, [3, 0]) and d.reason == "hysteresis"
+    # Clearly better: switch.
+    st, d = _decide(st, cand, [0.5, 1.0])
+    assert np.allclose(d.goal_xy, [0, 3])
+    # FAVM flips the argmax: counted as a waypoint change.
+    st, d = _decide(st, cand, [0.0, 1.0], m_fa=np.array([1.0, 0.0]))
+    assert d.changed_by_favm and st.favm_decisions == 1 and waypoint_change_rate(st) == 1.0
+    assert np.allclose(fuse_affordance(np.array([0.0, 1.0]), np.array([1.0, 0.0]), 0.5), [0.5, 0.5])
+    with pytest.raises(ValueError):
+        fuse_affordance(np.array([0.0, 1.0]), np.array([np.nan, 0.0]), 0.5)
+
+
+def test_stop_only_on_verified_observed_target():
+    cand = np.array([[3.0, 0.0]])
+    st, d = _decide(SelectorState(), cand, [1.0], targets=np.array([[0.5, 0.3]]))
+    assert d.stop  # within 0.8 m
+    st, d = _decide(SelectorState(), cand, [1.0], targets=np.array([[4.0, 4.0]]))
+    assert not d.stop and d.goal_kind == "target"
+    assert np.linalg.norm(d.goal_xy - [4.0, 4.0]) <= 0.8 + 1e-9
+    # Imagined evidence only enters through m_fa: however strong, it never stops the robot.
+    st, d = _decide(SelectorState(), cand, [0.0], m_fa=np.array([1.0]))
+    assert not d.stop and d.goal_kind == "explore"
+
+
+def test_no_candidates_keeps_previous_goal_and_counts():
+    st = SelectorState(goal_xy=np.array([1.0, 1.0]), goal_kind="explore")
+    st, d = _decide(st, np.zeros((0, 2)), np.zeros(0))
+    assert d.reason == "no candidates" and st.no_candidate_decisions == 1
+    assert np.allclose(d.goal_xy, [1, 1])
