@@ -20,8 +20,8 @@ Choices the paper leaves open (FavmParams, BUILD_NOTES.md "FAVM"):
   U_img = imagined primitives with c_g < low_confidence;
 - N_r(p) (navigable fused primitives within r of p) is reported per candidate as the FAVM's
   support; candidates without support keep their scores (the paper does not zero them);
-- primitives are aggregated into 2D bins of `bin_size` before the kernel sums (cost bound);
-  bin_size = 0 evaluates the sums exactly over every primitive.
+- primitives are aggregated into 2D bins of `bin_fraction`·σ before the kernel sums (cost bound);
+  bin_fraction = 0 evaluates the sums exactly over every primitive.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ import numpy as np
 
 from scenes import categories
 from systems.types import UNKNOWN, OccupancyMap
-from systems.value_map import normalize
+from systems.value_map import normalize, pairwise_sq_dist
 
 SOURCE_OBS = 0
 SOURCE_IMG = 1
@@ -56,7 +56,10 @@ class FavmParams:
     obstacle_max_z: float = 0.45  # m, occupied band upper bound (robot height + margin)
     drop_z: float = -0.10  # m, primitives below this are low-clearance (a drop / pit)
     hazard_categories: tuple = (categories.PIT, categories.CLUTTER)  # obstacle-risk semantic set
-    bin_size: float = 0.10  # m, 2D aggregation bin for the kernel sums (0 = exact)
+    # Primitives are aggregated into 2D bins of size bin_fraction·σ (σ = the term's kernel width)
+    # before the kernel sums; 0 = exact sums over every primitive. Weighted-centroid binning keeps
+    # the error second order, about bin_fraction²/12 ≈ 1.3 % at 0.4.
+    bin_fraction: float = 0.4
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -134,29 +137,37 @@ def _bin(xy: np.ndarray, w: np.ndarray, size: float) -> tuple[np.ndarray, np.nda
 def _kernel_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float, cutoff: float | None = None) -> np.ndarray:
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p))
-    d2 = ((p[:, None, :] - q[None, :, :]) ** 2).sum(-1)
+    d2 = pairwise_sq_dist(p, q)
     k = np.exp(-d2 / (2 * sigma * sigma))
     if cutoff is not None:
         k = np.where(d2 <= cutoff * cutoff, k, 0.0)
     return k @ w
 
 
+def segment_sq_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """d_path²: squared distance from points q (M, 2) to the segments a → b[i] (P, 2); (P, M).
+
+    With u = b − a, v = q − a and t = clip(u·v / |u|², 0, 1): d² = |v|² − 2t(u·v) + t²|u|²,
+    computed with one matrix product (no (P, M, 2) temporaries)."""
+    u = np.asarray(b, float) - a  # (P, 2)
+    v = np.asarray(q, float) - a  # (M, 2)
+    L2 = (u * u).sum(1)[:, None]  # (P, 1)
+    dot = u @ v.T  # (P, M)
+    t = np.clip(np.where(L2 > 1e-12, dot / np.maximum(L2, 1e-12), 0.0), 0.0, 1.0)
+    d2 = (v * v).sum(1)[None, :] + t * (t * L2 - 2.0 * dot)
+    return np.maximum(d2, 0.0)
+
+
 def segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """d_path: distance from points q (M, 2) to segments a → b[i] (P, 2); returns (P, M)."""
-    ab = b - a  # (P, 2)
-    L2 = (ab ** 2).sum(-1)  # (P,)
-    aq = q[None, :, :] - a  # (1, M, 2)
-    t = np.where(L2[:, None] > 1e-12, (aq * ab[:, None, :]).sum(-1) / np.maximum(L2[:, None], 1e-12), 0.0)
-    t = np.clip(t, 0.0, 1.0)
-    closest = a + t[..., None] * ab[:, None, :]
-    return np.sqrt(((q[None, :, :] - closest) ** 2).sum(-1))
+    """d_path(μ, p) = min_{z ∈ seg(a, b)} ‖μ − z‖ for points q (M, 2) and segments a → b[i]; (P, M)."""
+    return np.sqrt(segment_sq_distance(q, a, b))
 
 
 def _path_kernel_sum(robot_xy, p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p))
-    d = segment_distance(q, np.asarray(robot_xy, float), p)
-    return np.exp(-d * d / (2 * sigma * sigma)) @ w
+    d2 = segment_sq_distance(q, np.asarray(robot_xy, float), p)
+    return np.exp(-d2 / (2 * sigma * sigma)) @ w
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -179,25 +190,35 @@ def favm_terms(candidates_xy: np.ndarray, robot_xy, prims: FusedPrimitives, sets
     xy = prims.means[:, :2] if len(prims) else np.zeros((0, 2))
     c = np.clip(prims.confidences, 0.0, 1.0) if len(prims) else np.zeros(0)
     sel = (lambda m: m) if img_mask is None else (lambda m: m & (img_mask | (prims.source == SOURCE_OBS)))
-    bs = params.bin_size
+    bf = params.bin_fraction
     zeros = np.zeros(len(p))
+    # Kernel truncation: a primitive farther than (farthest candidate + 4σ) from the robot adds
+    # less than e^-8 of its weight to any candidate; dropping it bounds the cost.
+    reach = float(np.max(np.linalg.norm(p - np.asarray(robot_xy, float), axis=1))) if len(p) else 0.0
+    dist_r = np.linalg.norm(xy - np.asarray(robot_xy, float), axis=1) if len(xy) else np.zeros(0)
+
+    def near(mask, cutoff):
+        return mask & (dist_r <= reach + cutoff)
+
     if use_S:
-        m_real, m_hyp = sets.target_real, sel(sets.target_hyp)
+        cut = 4 * params.r_sem
+        m_real, m_hyp = near(sets.target_real, cut), near(sel(sets.target_hyp), cut)
         qs, ws = _bin(np.concatenate([xy[m_real], xy[m_hyp]]),
-                      np.concatenate([c[m_real], params.lambda_img * c[m_hyp]]), bs)
+                      np.concatenate([c[m_real], params.lambda_img * c[m_hyp]]), bf * params.r_sem)
         S_raw = _kernel_sum(p, qs, ws, params.r_sem)
     else:
         S_raw = zeros
     if use_E:
-        m = sel(sets.f_new)
-        qe, we = _bin(xy[m], c[m], bs)
+        m = near(sel(sets.f_new), params.r_vis)
+        qe, we = _bin(xy[m], c[m], bf * params.r_exp)
         E_raw = _kernel_sum(p, qe, we, params.r_exp, cutoff=params.r_vis)
     else:
         E_raw = zeros
     if use_R:
-        mh, mu = sel(sets.hazard_img), sel(sets.uncertain_img)
+        cut = 4 * params.r_path
+        mh, mu = near(sel(sets.hazard_img), cut), near(sel(sets.uncertain_img), cut)
         qr, wr = _bin(np.concatenate([xy[mh], xy[mu]]),
-                      np.concatenate([c[mh], params.eta_u * (1.0 - c[mu])]), bs)
+                      np.concatenate([c[mh], params.eta_u * (1.0 - c[mu])]), bf * params.r_path)
         R_raw = _path_kernel_sum(robot_xy, p, qr, wr, params.r_path)
     else:
         R_raw = zeros
@@ -206,15 +227,15 @@ def favm_terms(candidates_xy: np.ndarray, robot_xy, prims: FusedPrimitives, sets
     return FavmTerms(S_raw=S_raw, E_raw=E_raw, R_raw=R_raw, S=S, E=E, R=R, m_fa=m_fa)
 
 
-def support_counts(candidates_xy: np.ndarray, prims: FusedPrimitives, sets: PrimitiveSets, r: float) -> np.ndarray:
-    """|N_r(p)|: navigable fused primitives within r of each candidate."""
-    from scipy.spatial import cKDTree
-
+def support_counts(candidates_xy: np.ndarray, prims: FusedPrimitives, sets: PrimitiveSets, r: float,
+                   bin_size: float = 0.25) -> np.ndarray:
+    """|N_r(p)|: navigable fused primitives within r of each candidate (counted on bin_size bins)."""
     p = np.asarray(candidates_xy, float).reshape(-1, 2)
     q = prims.means[sets.navigable, :2] if len(prims) else np.zeros((0, 2))
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p), int)
-    return np.asarray(cKDTree(q).query_ball_point(p, r, return_length=True), int)
+    qb, nb = _bin(q, np.ones(len(q)), bin_size)
+    return np.rint((pairwise_sq_dist(p, qb) <= r * r) @ nb).astype(int)
 
 
 @dataclasses.dataclass(kw_only=True)

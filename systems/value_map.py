@@ -165,8 +165,13 @@ def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier
 def _gauss_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p))
-    d2 = ((p[:, None, :] - q[None, :, :]) ** 2).sum(-1)
-    return np.exp(-d2 / (2 * sigma * sigma)) @ w
+    return np.exp(-pairwise_sq_dist(p, q) / (2 * sigma * sigma)) @ w
+
+
+def pairwise_sq_dist(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """(P, M) squared distances via |p|² + |q|² − 2 p·q (no (P, M, 2) temporaries)."""
+    d2 = (p * p).sum(1)[:, None] + (q * q).sum(1)[None, :] - 2.0 * (p @ q.T)
+    return np.maximum(d2, 0.0)
 
 
 def bin_landmarks(xy: np.ndarray, labels: np.ndarray, rel_by_label: np.ndarray, cell: float):

@@ -10,7 +10,7 @@ from systems.favm import (FavmParams, FusedPrimitives, classify, compute_favm, s
 from systems.types import FREE, OccupancyMap
 
 CAT = categories.id_of("cat")
-EXACT = FavmParams(bin_size=0.0)
+EXACT = FavmParams(bin_fraction=0.0)
 
 
 def _prims(rows):
@@ -109,7 +109,7 @@ def test_binning_approximates_exact_sums_and_per_trajectory_contributions():
     prims = _prims(rows)
     cand = rng.uniform(-4, 4, (50, 2))
     exact = compute_favm(cand, (0, 0), prims, CAT, None, EXACT, per_trajectory=True)
-    binned = compute_favm(cand, (0, 0), prims, CAT, None, FavmParams(bin_size=0.1))
+    binned = compute_favm(cand, (0, 0), prims, CAT, None, FavmParams(bin_fraction=0.4))
     for a, b in ((exact.terms.S_raw, binned.terms.S_raw), (exact.terms.E_raw, binned.terms.E_raw),
                  (exact.terms.R_raw, binned.terms.R_raw)):
         assert np.allclose(a, b, rtol=0.03, atol=0.03 * a.max())

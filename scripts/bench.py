@@ -1,0 +1,173 @@
+#!/usr/bin/env python3
+"""Micro- and end-to-end benchmarks of every stage; prints medians (never asserted in tests).
+
+    .venv/bin/python scripts/bench.py [--only NAME[,NAME]] [--json out.json] [--repeat N]
+
+Each stage module exposes a ``bench_*() -> list[dict]`` function returning rows
+``{name, median_s, p90_s, target_s?, notes?}``; this script gathers them into one table.
+Run it on an otherwise idle machine: the figures are wall-clock medians on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import resource
+import sys
+import time
+import traceback
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+import numpy as np  # noqa: E402
+
+
+def timeit(fn, repeat: int = 20, warmup: int = 2):
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts)), float(np.percentile(ts, 90))
+
+
+def bench_value_map(repeat: int = 20) -> list[dict]:
+    from systems.types import FREE, OccupancyMap
+    from systems.value_map import (ValueMapParams, make_candidates, observation_value_map, reachable_mask,
+                                   traversable_mask)
+    from systems.waypoint_selector import SelectorParams, SelectorState, select_waypoint
+
+    rng = np.random.default_rng(0)
+    n = 800
+    occ = OccupancyMap(origin=(-20.0, -20.0), resolution=0.05, cells=np.zeros((n, n), np.uint8),
+                       explored=np.zeros((n, n), bool))
+    occ.cells[250:550, 250:550] = FREE  # a 15 m x 15 m observed area
+    params = ValueMapParams(max_candidates=500, candidate_radius=8.0)
+    robot = np.array([0.0, 0.0])
+    trav = traversable_mask(occ, 0.35)
+    reach = reachable_mask(trav, occ, robot)
+    frontier_xy = rng.uniform(-7, 7, (20, 2))
+    cand = make_candidates(occ, reach, robot, frontier_xy, params)
+    lm_xy = rng.uniform(-7, 7, (1500, 2))
+    lm_w = rng.uniform(0, 1, 1500)
+    hist = rng.uniform(-3, 3, (200, 2))
+
+    def vm_only():
+        return observation_value_map(candidates=cand, robot_xy=robot, robot_yaw=0.0, frontier_xy=frontier_xy,
+                                     frontier_size=np.full(20, 40), landmark_xy=lm_xy, landmark_w=lm_w,
+                                     history_xy=hist, direction_hint=None, params=params)
+
+    def full():
+        vm = vm_only()
+        select_waypoint(SelectorState(), candidates_xy=cand.xy, m_bar=vm.m_bar, m_fa=None, robot_xy=robot,
+                        target_points_xy=None, reachable=reach, occ=occ, params=SelectorParams())
+
+    def masks():
+        t = traversable_mask(occ, 0.35)
+        r = reachable_mask(t, occ, robot)
+        make_candidates(occ, r, robot, frontier_xy, params)
+
+    rows = []
+    med, p90 = timeit(full, repeat)
+    rows.append(dict(name=f"value map + selection ({len(cand.xy)} candidates, 1500 landmark cells)",
+                     median_s=med, p90_s=p90, target_s=0.010))
+    med, p90 = timeit(masks, repeat)
+    rows.append(dict(name="candidate generation (inflation + reachability on 800x800 grid)",
+                     median_s=med, p90_s=p90, notes="per decision, 2 Hz"))
+    return rows
+
+
+def bench_favm(repeat: int = 20) -> list[dict]:
+    from systems.favm import FavmParams, FusedPrimitives, compute_favm
+
+    rng = np.random.default_rng(1)
+    # A realistic map: observed primitives on wall and furniture surfaces of a 20 m x 20 m area
+    # (170k), a few hundred observed target points, and three imagined futures (30k: floor
+    # patches, object surfaces, low-confidence fill) around an occluder 3 m ahead.
+    def surface(n, lo, hi):
+        return rng.uniform(lo, hi, (n, 3))
+    obs = np.concatenate([surface(60_000, [-10, -10, 0], [10, -9.9, 2.5]), surface(60_000, [9.9, -10, 0], [10, 10, 2.5]),
+                          surface(50_000, [-3, 2, 0], [3, 3, 0.9])])
+    img = np.concatenate([surface(10_000, [2, -2, 0], [6, 2, 0.0]), surface(15_000, [3, -1, 0.05], [4, 1, 0.8]),
+                          surface(5_000, [2, -3, -0.6], [7, 3, 1.0])])
+    n_obs, n_img = len(obs), len(img)
+    labels = np.r_[rng.integers(8, 31, n_obs), rng.integers(0, 33, n_img)]
+    labels[:300] = 7
+    obs[:300] = surface(300, [1, 2.5, 0], [1.4, 2.8, 0.3])
+    prims = FusedPrimitives(means=np.concatenate([obs, img]), labels=labels,
+                            confidences=rng.uniform(0, 1, n_obs + n_img),
+                            source=np.r_[np.zeros(n_obs, int), np.ones(n_img, int)],
+                            traj_id=np.r_[np.full(n_obs, -1), rng.integers(0, 3, n_img)])
+    cand = rng.uniform(-6, 6, (500, 2))
+    med, p90 = timeit(lambda: compute_favm(cand, (0, 0), prims, 7, None, FavmParams()), repeat)
+    return [dict(name="FAVM (500 candidates, 200k primitives of which 30k imagined)", median_s=med, p90_s=p90,
+                 target_s=0.020, notes="bin_fraction 0.4")]
+
+
+# (module, function) pairs; modules that do not exist yet are reported as missing.
+STAGES = [
+    ("bench_sim", "bench_simulation"),
+    ("scenes.generator", "bench_generator"),
+    ("systems.mapping", "bench_mapper"),
+    ("systems.local_planner", "bench_local_planner"),
+    ("systems.occluder_sampler", "bench_sampler"),
+    ("systems.world_models.ply_io", "bench_ply"),
+    (__name__, "bench_value_map"),
+    (__name__, "bench_favm"),
+]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", default="", help="comma-separated substrings of function names to run")
+    ap.add_argument("--json", default="", help="also write the rows to this JSON file")
+    args = ap.parse_args(argv)
+    only = [s for s in args.only.split(",") if s]
+    rows = []
+    for mod_name, fn_name in STAGES:
+        if only and not any(s in fn_name or s in mod_name for s in only):
+            continue
+        try:
+            mod = sys.modules[__name__] if mod_name == __name__ else importlib.import_module(mod_name)
+            fn = getattr(mod, fn_name)
+        except (ImportError, AttributeError) as e:
+            rows.append(dict(name=f"{mod_name}.{fn_name}", error=f"missing: {e}"))
+            continue
+        t0 = time.perf_counter()
+        try:
+            out = fn()
+        except Exception as e:  # noqa: BLE001 - one failing stage must not hide the others
+            traceback.print_exc()
+            rows.append(dict(name=f"{mod_name}.{fn_name}", error=repr(e)))
+            continue
+        for r in out:
+            r.setdefault("stage", fn_name)
+        rows.extend(out)
+        print(f"# {fn_name}: {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(f"{'benchmark':72s} {'median':>10s} {'p90':>10s} {'target':>8s}  notes")
+    for r in rows:
+        if "error" in r:
+            print(f"{r['name']:72s} {'ERROR':>10s}  {r['error']}")
+            continue
+        def fmt(x):
+            return "" if x is None else (f"{x * 1e3:8.2f} ms" if x < 10 else f"{x:8.2f} s ")
+        extra = {k: v for k, v in r.items() if k not in ("name", "median_s", "p90_s", "target_s", "stage", "notes")}
+        notes = r.get("notes", "") + ("  " + json.dumps(extra) if extra else "")
+        print(f"{r['name'][:72]:72s} {fmt(r.get('median_s')):>10s} {fmt(r.get('p90_s')):>10s} "
+              f"{fmt(r.get('target_s')):>8s}  {notes}")
+    print(f"peak RSS of the benchmark process: {peak_mb:.0f} MB; cpus: {os.cpu_count()}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(dict(rows=rows, peak_rss_mb=peak_mb), indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
