@@ -1,0 +1,221 @@
+"""Function-level micro-benchmarks of the simulated station (imported by scripts/bench.py).
+
+    from bench_sim import bench_simulation     # or run: python scripts/bench_sim.py
+    rows = bench_simulation(repeats=3)
+
+Each row is a dict {name, median_s, p90_s, ...}:
+
+- ``sim_build``: scenario -> station Diagram + default Context (seconds per build).
+- ``render_WxH``: one camera frame (colour + depth + label renders and packing), seconds;
+  ``cpu_median_s`` is its process-CPU time (Mesa llvmpipe renders on the CPU, in threads).
+- ``sim_WxH``: wall seconds per simulated second of the station driven by the ground-truth
+  demo policy through the apartment (sensor at 5 Hz); extra keys ``rtf_median`` (simulated /
+  wall seconds, the real-time factor), ``rtf_p10`` (the slow tail), ``cpu_rtf_median``
+  (simulated / process-CPU seconds: what one otherwise idle core would give; wall time on a
+  shared machine also counts other processes), ``sim_seconds``.
+- ``plant_only``: the same drive without the camera (plant, tracker, monitor, policy).
+
+The default scene is a hand-made 5-room apartment (:data:`APARTMENT_YAML`, 12 x 8 m, 23
+objects, a pit and clutter); ``scenario=`` takes any Scenario (e.g. from scenes.generator).
+Nothing here asserts a speed; scripts/bench.py reports the numbers.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
+from evaluation.metrics import GroundTruth
+from scenes.grid import build_nav_grid
+from scenes.scenario import Scenario, parse_scenario
+from systems.go2_params import load_go2_params
+from systems.rgbd_sensor import SensorConfig, pack_frame
+from systems.scripted_policy import ScriptedPolicy
+
+APARTMENT_YAML = """
+format: 1
+name: bench_apartment_5_rooms
+target: cat
+instruction: "find the cat in the bedroom"
+start: {xy: [1.5, 2.0], yaw_deg: 0}
+floor: {min: [0, 0], max: [12, 8]}
+rooms:
+  - {name: living, type: living_room, min: [0, 0], max: [6, 5]}
+  - {name: kitchen, type: kitchen, min: [6, 0], max: [12, 4]}
+  - {name: bedroom, type: bedroom, min: [6, 4], max: [12, 8]}
+  - {name: bathroom, type: bathroom, min: [0, 5], max: [3, 8]}
+  - {name: office, type: office, min: [3, 5], max: [6, 8]}
+walls:
+  - {start: [0, 0], end: [12, 0]}
+  - {start: [12, 0], end: [12, 8]}
+  - {start: [12, 8], end: [0, 8]}
+  - {start: [0, 8], end: [0, 0]}
+  - {start: [6, 0], end: [6, 1.5]}
+  - {start: [6, 2.5], end: [6, 5.8]}
+  - {start: [6, 6.8], end: [6, 8]}
+  - {start: [0, 5], end: [1, 5]}
+  - {start: [2, 5], end: [4, 5]}
+  - {start: [5, 5], end: [6, 5]}
+  - {start: [3, 5], end: [3, 8]}
+  - {start: [6, 4], end: [8.5, 4]}
+  - {start: [9.5, 4], end: [12, 4]}
+objects:
+  - {category: sofa, center: [3.0, 0.55], size: [2.0, 0.9, 0.8], yaw_deg: 180}
+  - {category: table, center: [3.0, 2.4], size: [1.2, 0.7, 0.45]}
+  - {category: tv_monitor, center: [3.0, 4.75], size: [1.0, 0.3, 1.0]}
+  - {category: chair, center: [5.3, 3.6], size: [0.5, 0.5, 0.9]}
+  - {category: plant, center: [0.4, 4.5], size: [0.4, 0.4, 1.0]}
+  - {category: counter, center: [9.0, 0.35], size: [3.0, 0.6, 0.9]}
+  - {category: refrigerator, center: [11.55, 0.45], size: [0.7, 0.7, 1.8]}
+  - {category: table, center: [9.0, 2.4], size: [1.2, 0.8, 0.75]}
+  - {category: chair, center: [8.1, 2.4], size: [0.45, 0.45, 0.9], yaw_deg: 90}
+  - {category: chair, center: [9.9, 2.4], size: [0.45, 0.45, 0.9], yaw_deg: -90}
+  - {category: trash_can, center: [6.35, 3.6], size: [0.35, 0.35, 0.6]}
+  - {category: bed, center: [10.8, 6.0], size: [2.0, 1.6, 0.6]}
+  - {category: nightstand, center: [11.7, 7.4], size: [0.4, 0.4, 0.5]}
+  - {category: wardrobe, center: [7.2, 7.6], size: [1.2, 0.6, 2.0]}
+  - {category: cat, center: [8.0, 5.2], size: [0.45, 0.2, 0.3]}
+  - {category: toilet, center: [0.4, 7.5], size: [0.6, 0.4, 0.8], yaw_deg: 0}
+  - {category: sink, center: [2.0, 7.7], size: [0.6, 0.45, 0.85]}
+  - {category: bathtub, center: [0.45, 6.3], size: [0.8, 1.6, 0.55]}
+  - {category: desk, center: [4.5, 7.6], size: [1.2, 0.6, 0.75]}
+  - {category: chair, center: [4.5, 6.95], size: [0.5, 0.5, 0.9], yaw_deg: 180}
+  - {category: shelf, center: [5.75, 6.3], size: [0.4, 1.0, 1.8], yaw_deg: 90}
+  - {category: backpack, center: [3.4, 5.4], size: [0.3, 0.2, 0.45]}
+  - {category: cabinet, center: [11.7, 3.4], size: [0.5, 1.0, 0.9]}
+hazards:
+  - {kind: pit, center: [11.0, 1.9], size: [0.8, 0.8]}
+  - {kind: clutter, center: [7.8, 3.4], size: [0.5, 0.4]}
+"""
+
+
+def apartment_scenario() -> Scenario:
+    return parse_scenario(APARTMENT_YAML, "<bench_apartment>")
+
+
+def _stats(samples) -> tuple[float, float]:
+    a = np.asarray(samples, float)
+    return float(np.median(a)), float(np.percentile(a, 90))
+
+
+def _drive_diagram(sc: Scenario, gt: GroundTruth, config: StationConfig):
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeNavigationStation(sc, config=config))
+    policy = builder.AddNamedSystem("policy", ScriptedPolicy(gt))
+    builder.Connect(station.GetOutputPort("X_WB"), policy.GetInputPort("X_WB"))
+    builder.Connect(policy.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
+    return builder.Build(), station
+
+
+def _time_drive(sc, gt, config, sim_seconds, warmup_s=0.5):
+    diagram, station = _drive_diagram(sc, gt, config)
+    context = diagram.CreateDefaultContext()
+    SetStartPose(station, station.GetMyMutableContextFromRoot(context), sc)
+    simulator = Simulator(diagram, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(warmup_s)  # renderer warm-up (first frames compile shaders)
+    w0, c0 = time.perf_counter(), time.process_time()
+    simulator.AdvanceTo(warmup_s + sim_seconds)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    return wall / sim_seconds, cpu / sim_seconds
+
+
+def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
+                     resolutions=((320, 240), (640, 480)), scenario: Scenario | None = None,
+                     include_plant_only: bool = True) -> list[dict]:
+    """Runs the benchmarks (see the module docstring); returns one row per measurement."""
+    sc = apartment_scenario() if scenario is None else scenario
+    params = load_go2_params()
+    gt = GroundTruth.build(sc, build_nav_grid(sc, robot_radius=params.planning_radius))
+    base = dict(scene=sc.name, objects=len(sc.objects), rooms=len(sc.rooms), repeats=repeats)
+    rows = []
+
+    # Scene build: scenario -> diagram (+ context).
+    MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=320, height=240)))
+    builds = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        station = MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=320, height=240)))
+        station.CreateDefaultContext()
+        builds.append(time.perf_counter() - t)
+    med, p90 = _stats(builds)
+    rows.append(dict(name="sim_build", median_s=med, p90_s=p90, target_s=2.0,
+                     notes="scenario -> station Diagram + Context", **base))
+
+    for (w, h) in resolutions:
+        config = StationConfig(sensor=SensorConfig(width=w, height=h))
+        # One camera frame: force a render by moving the base between samples.
+        station = MakeNavigationStation(sc, config=config)
+        context = station.CreateDefaultContext()
+        SetStartPose(station, context, sc)
+        sensor = station.GetSubsystemByName("rgbd_sensor")
+        plant = station.GetSubsystemByName("plant")
+        joint = plant.GetJointByName("go2_planar")
+        plant_context = plant.GetMyMutableContextFromRoot(context)
+        sensor_context = sensor.GetMyContextFromRoot(context)
+        K = params.camera.intrinsics(w, h)
+        renders, render_cpu = [], []
+        for k in range(max(5, 4 * repeats) + 2):
+            joint.set_rotation(plant_context, 0.05 * k)  # a new pose: nothing cached
+            t, c = time.perf_counter(), time.process_time()
+            pack_frame(sensor.color_image_output_port().Eval(sensor_context).data,
+                       sensor.depth_image_32F_output_port().Eval(sensor_context).data,
+                       sensor.label_image_output_port().Eval(sensor_context).data, K=K,
+                       X_WC=np.eye(4), timestamp=0.0, depth_min=params.camera.depth_min,
+                       depth_max=params.camera.depth_max, noise=config.sensor.depth_noise,
+                       frame_index=k)
+            if k >= 2:  # skip warm-up frames
+                renders.append(time.perf_counter() - t)
+                render_cpu.append(time.process_time() - c)
+        med, p90 = _stats(renders)
+        rows.append(dict(name=f"render_{w}x{h}", median_s=med, p90_s=p90, resolution=f"{w}x{h}",
+                         cpu_median_s=float(np.median(render_cpu)),
+                         notes="colour + depth + label renders and packing of one frame", **base))
+
+        walls, cpus = [], []
+        for _ in range(repeats):
+            wall, cpu = _time_drive(sc, gt, config, sim_seconds)
+            walls.append(wall)
+            cpus.append(cpu)
+        med, p90 = _stats(walls)
+        target_rtf = 10.0 if w * h <= 320 * 240 else 4.0
+        rows.append(dict(name=f"sim_{w}x{h}", median_s=med, p90_s=p90, target_s=1.0 / target_rtf,
+                         notes="wall s per simulated s (RTF = 1/median)", rtf_median=1.0 / med,
+                         rtf_p10=1.0 / p90, cpu_rtf_median=1.0 / float(np.median(cpus)),
+                         sim_seconds=sim_seconds, sensor_hz=config.sensor.rate_hz,
+                         resolution=f"{w}x{h}", **base))
+
+    if include_plant_only:
+        # The same drive with a camera that never renders after the first frame.
+        config = StationConfig(sensor=SensorConfig(width=32, height=24, rate_hz=1e-3))
+        walls, cpus = [], []
+        for _ in range(repeats):
+            wall, cpu = _time_drive(sc, gt, config, sim_seconds)
+            walls.append(wall)
+            cpus.append(cpu)
+        med, p90 = _stats(walls)
+        rows.append(dict(name="plant_only", median_s=med, p90_s=p90,
+                         notes="wall s per simulated s without rendering", rtf_median=1.0 / med,
+                         rtf_p10=1.0 / p90, cpu_rtf_median=1.0 / float(np.median(cpus)),
+                         sim_seconds=sim_seconds, **base))
+    return rows
+
+
+def _format(row: dict) -> str:
+    extra = ""
+    if "rtf_median" in row:
+        extra = f"  RTF {row['rtf_median']:.1f} (p10 {row['rtf_p10']:.1f}, cpu {row['cpu_rtf_median']:.1f})"
+    elif "cpu_median_s" in row:
+        extra = f"  cpu {row['cpu_median_s'] * 1e3:.2f} ms"
+    return f"{row['name']:>16}: median {row['median_s'] * 1e3:9.2f} ms  p90 {row['p90_s'] * 1e3:9.2f} ms{extra}"
+
+
+if __name__ == "__main__":
+    repeats = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    for r in bench_simulation(repeats=repeats):
+        print(_format(r), flush=True)

@@ -1,0 +1,267 @@
+"""Simulated head camera: Drake's RgbdSensor (RenderEngineVtk) plus an RgbdFrame packer.
+
+The sensor is attached to the Go2's `camera` frame (Drake camera axes: x right, y down,
+z forward) and renders colour, depth and label images. :class:`RgbdFramePacker` samples them at
+``rate_hz`` in a periodic unrestricted update (so the renderer only runs at the sensor rate, not
+whenever something evaluates a port) and keeps the latest :class:`systems.types.RgbdFrame` in
+its abstract state:
+
+- rgb: uint8 (H, W, 3);
+- depth: float32 metres, 0 where invalid (Drake reports 0 closer than depth_min and +inf beyond
+  depth_max; both become 0);
+- labels: int32 category ids (the render label of every scene geometry is its category id,
+  scenes/drake_scene.py); Drake's reserved labels (kEmpty, kDoNotRender, kDontCare,
+  kUnspecified, all >= 32764) become 0 (unknown). Labels cover the whole colour image
+  (like a segmenter on RGB), including pixels beyond the depth range;
+- the arrays of a frame are READ-ONLY (frames are shared, not copied, between the state and
+  the output port); copy before modifying;
+- K: ``params.camera.intrinsics(W, H)``: pixel (row i, col j) has its centre at
+  (u, v) = (j + 0.5, i + 0.5) and the principal point is (W/2, H/2) (a symmetric image).
+  RenderEngineVtk uses the same convention for CameraInfo's center: given K unchanged, its
+  depth and labels agree with scenes.mesh.SceneRaycaster.render to 1e-6 m / 100 %
+  (tests/test_sensor.py).
+
+Optional depth noise (off by default) models a D435-like stereo camera: Gaussian noise with
+sigma(z) = a * z^2 and random dropouts (pixels set to 0). It is drawn from a generator seeded by
+(seed, frame index), so a Context (which holds the frame index) fully determines the images.
+The Go2's own geometry has no perception role (systems/go2_plant.py) and never appears.
+"""
+
+import dataclasses
+
+import cv2
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.geometry import (
+    ClippingRange,
+    ColorRenderCamera,
+    DepthRange,
+    DepthRenderCamera,
+    LightParameter,
+    MakeRenderEngineVtk,
+    RenderCameraCore,
+    RenderEngineVtkParams,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, State
+from pydrake.systems.sensors import CameraInfo, Image, PixelType, RgbdSensor
+
+from systems.go2_params import Go2Params
+from systems.types import RgbdFrame
+
+RESERVED_LABEL_MIN = 32764  # Drake's kDontCare, kDoNotRender, kEmpty, kUnspecified are >= this
+
+
+@dataclasses.dataclass(kw_only=True)
+class DepthNoiseConfig:
+    enabled: bool = False  # off by default: the simulated depth is exact
+    sigma_a: float = 0.005  # sigma(z) = sigma_a * z^2 (m); 2 cm at 2 m, like a D435 at ~1% RMS
+    dropout: float = 0.01  # probability that a valid pixel is reported invalid (0)
+    seed: int = 0  # noise of frame k is drawn from default_rng([seed, k])
+
+
+@dataclasses.dataclass(kw_only=True)
+class SensorConfig:
+    width: int = 640  # px
+    height: int = 480  # px
+    rate_hz: float = 5.0  # frames per second of simulated time (DESIGN.md section 6)
+    renderer_name: str = "vtk"  # SceneGraph renderer to use; added (VTK) if absent
+    render_backend: str = ""  # RenderEngineVtkParams.backend: "" (platform default), "EGL", "GLX"
+    color_near: float = 0.05  # m, colour/label clipping near plane
+    color_far: float = 30.0  # m, colour/label clipping far plane
+    headlight_intensity: float = 0.5  # directional light along the camera's view direction
+    ceiling_light_intensity: float = 0.8  # directional light from above (world frame), lights floors
+    depth_noise: DepthNoiseConfig = dataclasses.field(default_factory=DepthNoiseConfig)
+
+
+# ------------------------------------------------------------------------------------------
+# Pure functions.
+
+def clean_depth(depth: np.ndarray, depth_min: float, depth_max: float) -> np.ndarray:
+    """float32 metres with 0 wherever the value is non-finite or outside [depth_min, depth_max]."""
+    d = np.asarray(depth, np.float32).reshape(depth.shape[0], depth.shape[1])
+    ok = d >= depth_min  # False for NaN
+    ok &= d <= depth_max  # False for +inf
+    return np.where(ok, d, np.float32(0.0))
+
+
+def clean_labels(labels: np.ndarray) -> np.ndarray:
+    """int32 category ids; Drake's reserved labels (>= 32764) and negatives become 0."""
+    raw = np.asarray(labels).reshape(labels.shape[0], labels.shape[1])
+    lab = raw.astype(np.int32)
+    bad = raw >= RESERVED_LABEL_MIN
+    bad |= raw < 0
+    lab[bad] = 0
+    return lab
+
+
+def rgba_to_rgb(rgba: np.ndarray) -> np.ndarray:
+    """(H, W, 4) uint8 -> contiguous (H, W, 3) uint8 (OpenCV: ~100x faster than a numpy
+    strided copy of 3 of 4 channels)."""
+    rgba = np.ascontiguousarray(rgba, dtype=np.uint8)
+    return cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+
+
+def add_depth_noise(depth: np.ndarray, cfg: DepthNoiseConfig, frame_index: int,
+                    depth_min: float, depth_max: float) -> np.ndarray:
+    """D435-like noise (sigma = a z^2) and dropout on the valid pixels; deterministic in
+    (cfg.seed, frame_index). Pixels pushed outside the range become invalid (0)."""
+    if not cfg.enabled:
+        return depth
+    rng = np.random.default_rng([int(cfg.seed) & 0xFFFFFFFF, int(frame_index)])
+    valid = depth > 0
+    noise = rng.standard_normal(depth.shape, dtype=np.float32)
+    noise *= np.float32(cfg.sigma_a) * depth * depth
+    noisy = depth + noise
+    ok = valid & (rng.random(depth.shape, dtype=np.float32) >= cfg.dropout)
+    ok &= noisy >= depth_min
+    ok &= noisy <= depth_max
+    return np.where(ok, noisy, np.float32(0.0))
+
+
+def pack_frame(rgba: np.ndarray, depth: np.ndarray, labels: np.ndarray, *, K: np.ndarray,
+               X_WC: np.ndarray, timestamp: float, depth_min: float, depth_max: float,
+               noise: DepthNoiseConfig, frame_index: int, source: str = "sim_vtk") -> RgbdFrame:
+    """Raw renderer images -> a clean RgbdFrame (copies; never aliases the renderer's buffers)."""
+    d = clean_depth(depth, depth_min, depth_max)
+    d = add_depth_noise(d, noise, frame_index, depth_min, depth_max)
+    frame = RgbdFrame(rgb=rgba_to_rgb(rgba),
+                      depth=d, labels=clean_labels(labels), K=np.array(K, float),
+                      X_WC=np.array(X_WC, float), timestamp=float(timestamp), source=source)
+    for a in (frame.rgb, frame.depth, frame.labels, frame.K, frame.X_WC):
+        a.flags.writeable = False
+    return frame
+
+
+def render_params(config: SensorConfig) -> RenderEngineVtkParams:
+    """VTK parameters: a camera headlight plus a light from above (Drake's default headlight
+    alone leaves a floor seen at grazing angles black)."""
+    lights = []
+    if config.headlight_intensity > 0:
+        lights.append(LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0],
+                                     intensity=config.headlight_intensity))
+    if config.ceiling_light_intensity > 0:
+        lights.append(LightParameter(type="directional", frame="world", direction=[0.3, 0.2, -1.0],
+                                     intensity=config.ceiling_light_intensity))
+    return RenderEngineVtkParams(lights=lights, backend=config.render_backend)
+
+
+@dataclasses.dataclass(frozen=True)
+class _FrameHolder:
+    """Immutable holder of a frame in abstract state. Drake clones abstract state with
+    copy.deepcopy on every update; the frame's arrays are read-only, so sharing is safe and
+    cloning is free."""
+
+    frame: RgbdFrame
+
+    def __deepcopy__(self, memo):
+        return self
+
+
+# ------------------------------------------------------------------------------------------
+# Systems.
+
+class RgbdFramePacker(LeafSystem):
+    """Samples the RgbdSensor images at a fixed rate into an RgbdFrame held in abstract state.
+
+    Input ports: color_image (ImageRgba8U), depth_image_32f (ImageDepth32F),
+      label_image (ImageLabel16I), X_WC (RigidTransform; the sensor's body_pose_in_world)
+    Output ports: rgbd (RgbdFrame; the latest sample, timestamp < 0 before the first)
+    State: abstract [the latest RgbdFrame, in an immutable holder], discrete [frame index]
+    """
+
+    def __init__(self, *, K: np.ndarray, rate_hz: float, depth_min: float, depth_max: float,
+                 noise: DepthNoiseConfig | None = None, width: int = 640, height: int = 480):
+        super().__init__()
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz must be > 0 (got {rate_hz})")
+        self._K = np.array(K, float)
+        self._range = (float(depth_min), float(depth_max))
+        self._noise = DepthNoiseConfig() if noise is None else noise
+        self._color = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(Image[PixelType.kRgba8U](width, height)))
+        self._depth = self.DeclareAbstractInputPort(
+            "depth_image_32f", AbstractValue.Make(Image[PixelType.kDepth32F](width, height)))
+        self._label = self.DeclareAbstractInputPort(
+            "label_image", AbstractValue.Make(Image[PixelType.kLabel16I](width, height)))
+        self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        self._frame_state = self.DeclareAbstractState(AbstractValue.Make(_FrameHolder(RgbdFrame())))
+        self._count_state = self.DeclareDiscreteState(1)
+        period = 1.0 / float(rate_hz)
+        # A frame at initialization (t0), then every period after it.
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._sample)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, period, self._sample)
+        self.DeclareAbstractOutputPort("rgbd", lambda: AbstractValue.Make(RgbdFrame()), self._calc_rgbd,
+                                       {self.abstract_state_ticket(self._frame_state)})
+
+    def _calc_rgbd(self, context: Context, output):
+        # A fresh (shallow) RgbdFrame sharing the read-only arrays of the stored frame.
+        frame = context.get_abstract_state(int(self._frame_state)).get_value().frame
+        output.set_value(dataclasses.replace(frame))
+
+    def _sample(self, context: Context, state: State):
+        k = int(context.get_discrete_state(self._count_state).GetAtIndex(0))
+        frame = pack_frame(
+            self._color.Eval(context).data, self._depth.Eval(context).data,
+            self._label.Eval(context).data, K=self._K,
+            X_WC=self._X_WC.Eval(context).GetAsMatrix4(), timestamp=context.get_time(),
+            depth_min=self._range[0], depth_max=self._range[1], noise=self._noise, frame_index=k)
+        state.get_mutable_abstract_state(int(self._frame_state)).set_value(_FrameHolder(frame))
+        state.get_mutable_discrete_state(self._count_state).SetAtIndex(0, k + 1)
+
+
+@dataclasses.dataclass(kw_only=True)
+class SensorHandles:
+    sensor: RgbdSensor  # Drake's sensor (ports color_image, depth_image_32f, label_image, ...)
+    packer: RgbdFramePacker  # output `rgbd`
+    K: np.ndarray  # project intrinsics (principal point W/2, H/2)
+
+
+def camera_models(params: Go2Params, config: SensorConfig) -> tuple[ColorRenderCamera, DepthRenderCamera]:
+    """Drake colour and depth camera models of the head camera at the configured resolution."""
+    w, h = int(config.width), int(config.height)
+    K = params.camera.intrinsics(w, h)
+    info = CameraInfo(width=w, height=h, focal_x=K[0, 0], focal_y=K[1, 1],
+                      center_x=K[0, 2], center_y=K[1, 2])
+    dmin, dmax = params.camera.depth_min, params.camera.depth_max
+    color_core = RenderCameraCore(config.renderer_name, info,
+                                  ClippingRange(config.color_near, config.color_far), RigidTransform())
+    depth_core = RenderCameraCore(config.renderer_name, info,
+                                  ClippingRange(min(0.5 * dmin, config.color_near), 1.1 * dmax),
+                                  RigidTransform())
+    return (ColorRenderCamera(color_core, show_window=False),
+            DepthRenderCamera(depth_core, DepthRange(dmin, dmax)))
+
+
+def AddRgbdSensor(builder: DiagramBuilder, scene_graph: SceneGraph, plant: MultibodyPlant,
+                  params: Go2Params, config: SensorConfig | None = None,
+                  frame_name: str = "camera") -> SensorHandles:
+    """Adds a VTK renderer (if absent), an RgbdSensor on the Go2 camera frame and the packer.
+
+    The plant must be finalized (the camera frame is looked up by name).
+    """
+    config = SensorConfig() if config is None else config
+    if config.width <= 0 or config.height <= 0:
+        raise ValueError(f"sensor resolution must be positive (got {config.width}x{config.height})")
+    if not scene_graph.HasRenderer(config.renderer_name):
+        scene_graph.AddRenderer(config.renderer_name,
+                                MakeRenderEngineVtk(render_params(config)))
+    frame = plant.GetFrameByName(frame_name)
+    parent_id = plant.GetBodyFrameIdOrThrow(frame.body().index())
+    X_PC = frame.GetFixedPoseInBodyFrame()
+    color_camera, depth_camera = camera_models(params, config)
+    sensor = builder.AddNamedSystem("rgbd_sensor",
+                                    RgbdSensor(parent_id, X_PC, color_camera, depth_camera))
+    builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
+    K = params.camera.intrinsics(config.width, config.height)
+    packer = builder.AddNamedSystem("rgbd_packer", RgbdFramePacker(
+        K=K, rate_hz=config.rate_hz, depth_min=params.camera.depth_min,
+        depth_max=params.camera.depth_max, noise=config.depth_noise,
+        width=config.width, height=config.height))
+    builder.Connect(sensor.color_image_output_port(), packer.GetInputPort("color_image"))
+    builder.Connect(sensor.depth_image_32F_output_port(), packer.GetInputPort("depth_image_32f"))
+    builder.Connect(sensor.label_image_output_port(), packer.GetInputPort("label_image"))
+    builder.Connect(sensor.body_pose_in_world_output_port(), packer.GetInputPort("X_WC"))
+    return SensorHandles(sensor=sensor, packer=packer, K=K)

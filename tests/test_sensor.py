@@ -1,0 +1,149 @@
+"""Head RGB-D camera (systems/rgbd_sensor.py) against hand-computed geometry and the ray caster."""
+
+import math
+import textwrap
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from diagrams.station import MakeNavigationStation, SetInitialPose, StationConfig
+from scenes import categories
+from scenes.mesh import SceneRaycaster, scenario_mesh
+from scenes.scenario import parse_scenario
+from systems.go2_params import load_go2_params
+from systems.rgbd_sensor import (
+    RESERVED_LABEL_MIN,
+    DepthNoiseConfig,
+    SensorConfig,
+    add_depth_noise,
+    clean_depth,
+    clean_labels,
+)
+
+W, H = 160, 120
+CABINET = categories.id_of("cabinet")
+SOFA = categories.id_of("sofa")
+SCENE = textwrap.dedent("""
+    format: 1
+    name: sensor_test
+    target: sofa
+    start: {xy: [0.5, 0.0], yaw_deg: 0}
+    floor: {min: [-1, -2], max: [6, 5]}
+    walls:
+      - {start: [6, -2], end: [6, 5]}
+    objects:
+      - {category: cabinet, center: [3.0, 0.0], size: [0.5, 1.0, 1.2]}
+      - {category: sofa, center: [0.5, 3.0], size: [2.0, 0.9, 0.8], yaw_deg: 180}
+""")
+
+
+@pytest.fixture(scope="module")
+def station():
+    sc = parse_scenario(SCENE)
+    return sc, MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=W, height=H)))
+
+
+def _frame(station, xy, yaw, t=0.0):
+    sc, dut = station
+    context = dut.CreateDefaultContext()
+    SetInitialPose(dut, context, xy, yaw)
+    simulator = Simulator(dut, context)
+    simulator.Initialize()
+    if t > 0:
+        simulator.AdvanceTo(t)
+    return dut.GetOutputPort("rgbd").Eval(context)
+
+
+def test_depth_and_label_of_a_box_in_front(station):
+    frame = _frame(station, [0.5, 0.0], 0.0)
+    params = load_go2_params()
+    assert frame.valid and frame.source == "sim_vtk"
+    assert frame.rgb.shape == (H, W, 3) and frame.rgb.dtype == np.uint8
+    assert frame.depth.shape == (H, W) and frame.depth.dtype == np.float32
+    assert frame.labels.shape == (H, W) and frame.labels.dtype == np.int32
+    np.testing.assert_allclose(frame.K, params.camera.intrinsics(W, H))
+    # Camera 0.30 m ahead of the base centre, cabinet face at x = 3.0 - 0.25.
+    expected = 2.75 - (0.5 + 0.30)
+    centre = frame.depth[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1]
+    np.testing.assert_allclose(centre, expected, atol=2e-3)
+    assert np.all(frame.labels[H // 2 - 1:H // 2 + 1, W // 2 - 1:W // 2 + 1] == CABINET)
+    # The face's edges land where the pinhole model (pixel centres at j + 0.5) puts them.
+    f = frame.K[0, 0]
+    u_left, u_right = W / 2 - f * 0.5 / expected, W / 2 + f * 0.5 / expected
+    row = H // 2
+    inside = [j for j in range(W) if u_left + 1.0 < j + 0.5 < u_right - 1.0]
+    outside = [j for j in range(W) if j + 0.5 < u_left - 1.0 or j + 0.5 > u_right + 1.0]
+    assert np.all(frame.labels[row, inside] == CABINET)
+    assert not np.any(frame.labels[row, outside] == CABINET)
+    v_top = H / 2 - frame.K[1, 1] * (1.2 - params.camera.z) / expected
+    assert np.all(frame.labels[math.ceil(v_top + 1.0):row, W // 2] == CABINET)
+    assert frame.labels[math.floor(v_top - 1.5), W // 2] != CABINET
+    # X_WC is the camera pose in world (Drake camera axes: z forward = +x world here).
+    np.testing.assert_allclose(frame.X_WC[:3, 3], [0.8, 0.0, 0.45], atol=1e-9)
+    np.testing.assert_allclose(frame.X_WC[:3, 2], [1.0, 0.0, 0.0], atol=1e-9)
+
+
+def test_sofa_in_view_carries_its_label_at_the_right_depth(station):
+    frame = _frame(station, [0.5, 0.5], math.pi / 2)
+    # Base faces +y; camera at y = 0.8, z = 0.45. The ray of the pixel just above the centre
+    # rises, passes over the seat (top 0.44 m, front at y = 2.55) and hits the backrest's front
+    # at y = 3.0 + 0.45 - 0.25; the one just below the centre drops 1.0e-2 m by 2.33 m and hits
+    # the seat's top.
+    sofa = frame.labels == SOFA
+    assert sofa.sum() > 0.1 * W * H
+    assert frame.labels[H // 2 - 1, W // 2] == SOFA
+    assert frame.depth[H // 2 - 1, W // 2] == pytest.approx(3.2 - 0.8, abs=2e-3)
+    slope = 0.5 / frame.K[1, 1]
+    assert frame.labels[H // 2, W // 2] == SOFA
+    assert frame.depth[H // 2, W // 2] == pytest.approx(0.01 / slope, abs=0.01)
+    assert np.all(frame.depth[sofa & (frame.depth > 0)] < 3.45 - 0.8 + 0.01)
+    assert categories.FLOOR in np.unique(frame.labels)
+
+
+def test_matches_the_open3d_ray_caster(station):
+    sc, _ = station
+    frame = _frame(station, [0.2, -0.5], math.radians(25.0))
+    params = load_go2_params()
+    depth, labels, _, _ = SceneRaycaster(scenario_mesh(sc)).render(
+        frame.K, frame.X_WC, W, H, params.camera.depth_min, params.camera.depth_max)
+    both = (depth > 0) & (frame.depth > 0)
+    assert both.mean() > 0.5
+    # Same pinhole convention (principal point W/2, H/2; pixel centres at j + 0.5).
+    assert np.median(np.abs(depth[both] - frame.depth[both])) < 1e-4
+    assert np.percentile(np.abs(depth[both] - frame.depth[both]), 99) < 0.01
+    assert (labels[both] == frame.labels[both]).mean() > 0.99
+    assert ((depth > 0) == (frame.depth > 0)).mean() > 0.99
+
+
+def test_frames_are_sampled_at_the_sensor_rate(station):
+    frame = _frame(station, [0.5, 0.0], 0.0, t=0.5)
+    assert frame.timestamp == pytest.approx(0.4)  # frames at 0, 0.2, 0.4 (5 Hz)
+    with pytest.raises(ValueError):
+        frame.depth[0, 0] = 1.0  # frames are shared read-only
+
+
+def test_clean_depth_and_labels():
+    d = np.array([[np.inf, 0.0, 0.1], [0.2, 2.5, 5.0], [5.01, np.nan, -1.0]], np.float32)
+    out = clean_depth(d[..., None], 0.2, 5.0)
+    np.testing.assert_array_equal(out, np.array([[0, 0, 0], [0.2, 2.5, 5.0], [0, 0, 0]], np.float32))
+    assert out.dtype == np.float32
+    lab = np.array([[6, 32764, 32765], [32766, 32767, 31]], np.int16)
+    np.testing.assert_array_equal(clean_labels(lab[..., None]), [[6, 0, 0], [0, 0, 31]])
+    assert RESERVED_LABEL_MIN == 32764
+
+
+def test_depth_noise_is_reproducible_and_off_by_default():
+    depth = np.full((48, 64), 3.0, np.float32)
+    depth[:, :4] = 0.0
+    assert add_depth_noise(depth, DepthNoiseConfig(), 3, 0.2, 5.0) is depth
+    cfg = DepthNoiseConfig(enabled=True, sigma_a=0.005, dropout=0.05, seed=7)
+    a = add_depth_noise(depth, cfg, 3, 0.2, 5.0)
+    b = add_depth_noise(depth, cfg, 3, 0.2, 5.0)
+    c = add_depth_noise(depth, cfg, 4, 0.2, 5.0)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    assert np.all(a[:, :4] == 0)  # invalid stays invalid
+    valid = a[:, 4:] > 0
+    assert 0.9 < valid.mean() < 0.99  # ~5 % dropout
+    assert np.std(a[:, 4:][valid] - 3.0) == pytest.approx(0.005 * 9.0, rel=0.15)
