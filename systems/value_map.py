@@ -75,15 +75,20 @@ class Candidates:
     distance: np.ndarray  # (P,) straight-line distance from the robot (m)
 
 
-def traversable_mask(occ: OccupancyMap, robot_radius: float, visited_xy: np.ndarray | None = None) -> np.ndarray:
+def traversable_mask(occ: OccupancyMap, robot_radius: float, visited_xy: np.ndarray | None = None,
+                     visited_radius: float = 0.35) -> np.ndarray:
     """Cells where the base centre may be: observed FREE (or driven over), clear of obstacles by
     the robot radius. Unknown space is never traversable here."""
     free = occ.cells == FREE
     if visited_xy is not None and len(visited_xy):
+        # The robot's own footprint was free wherever it has stood (the camera never sees it).
         r, c = occ.world_to_cell(np.asarray(visited_xy, float).reshape(-1, 2))
         ok = occ.in_bounds(r, c)
-        free = free.copy()
-        free[r[ok], c[ok]] = True
+        stamp = np.zeros(occ.cells.shape, np.uint8)
+        rad = max(1, int(round(visited_radius / occ.resolution)))
+        for rr, cc in zip(r[ok], c[ok]):
+            cv2.circle(stamp, (int(cc), int(rr)), rad, 1, thickness=-1)
+        free = free | ((stamp > 0) & (occ.cells != OCCUPIED) & (occ.cells != NEGATIVE))
     obstacle = ((occ.cells == OCCUPIED) | (occ.cells == NEGATIVE)).astype(np.uint8)
     if obstacle.any():
         dist = cv2.distanceTransform(1 - obstacle, cv2.DIST_L2, 5) * occ.resolution

@@ -83,12 +83,14 @@ KIND_OCCLUDER = 3  # imagined hidden side of the occluder (extrusion of its fron
 KIND_HYPOTHESIS = 4  # language-prior object hypothesis behind the occluder
 KIND_NAMES = ("reprojected", "floor", "wall", "occluder_back", "hypothesis")
 
-# Typical footprint length, width and height (m) of goal categories, for object hypotheses
-# (the mid-points of scenes/generator.py's catalog ranges).
+# Typical real-world footprint length, width and height (m) of goal categories, used only to
+# size object hypotheses: common furniture dimensions (a dining chair ~0.45 x 0.50 x 0.85 m, a
+# double bed ~1.9 x 1.4 m, a domestic cat ~0.46 m long and ~0.25 m tall, ...). Deliberately NOT
+# taken from scenes/generator.py: the navigator must not learn the generator's rules.
 TYPICAL_SIZE = {
-    "chair": (0.50, 0.50, 0.90), "bed": (2.0, 1.6, 0.55), "plant": (0.45, 0.45, 1.0),
-    "toilet": (0.70, 0.42, 0.80), "tv_monitor": (1.0, 0.3, 0.7), "sofa": (2.0, 0.9, 0.8),
-    "cat": (0.45, 0.20, 0.28), "trash_can": (0.30, 0.30, 0.50), "backpack": (0.35, 0.25, 0.45),
+    "chair": (0.45, 0.50, 0.85), "bed": (1.90, 1.40, 0.50), "plant": (0.40, 0.40, 0.80),
+    "toilet": (0.70, 0.38, 0.75), "tv_monitor": (0.90, 0.25, 0.60), "sofa": (2.00, 0.90, 0.85),
+    "cat": (0.46, 0.20, 0.25), "trash_can": (0.30, 0.30, 0.60), "backpack": (0.30, 0.20, 0.45),
 }
 
 

@@ -1,0 +1,215 @@
+"""Episode runner: one scenario, one variant, to its outcome (DESIGN.md section 6).
+
+    result = run_episode(scenario, EpisodeConfig(variant="no_imagination"))
+
+Builds the simulation station and the navigator sub-diagram in one Diagram, advances one
+decision step (0.5 s) at a time until the navigator issues STOP, the base enters a hazard, or
+``max_steps`` pass, and returns a flat dict of the DESIGN.md metrics plus run information
+(faults by stage, segmenter, world model, ...). Nothing escapes: a failure mid-episode becomes
+outcome "error" with a message and the metrics of what ran.
+
+Only this module (evaluation) reads ground truth; the navigator sees the station's ports.
+"""
+
+import dataclasses
+import math
+import time
+import traceback
+
+import numpy as np
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from diagrams.navigator import AddNavigator, NavigatorConfig, make_task
+from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
+from evaluation.metrics import GroundTruth, episode_metrics
+from scenes.grid import build_nav_grid
+from scenes.scenario import Scenario
+from systems.go2_params import load_go2_params
+from systems.navigator_system import NavigatorParams
+from systems.rgbd_sensor import SensorConfig
+
+STEP_S = 0.5  # one decision step of simulated time
+PATH_SAMPLE_S = 0.1  # executed path sampled at this period for path length
+NAVIGATOR_VARIANTS = ("no_imagination", "frontier", "random")
+VARIANTS = NAVIGATOR_VARIANTS + ("scripted",)
+
+
+@dataclasses.dataclass(kw_only=True)
+class EpisodeConfig:
+    variant: str = "no_imagination"  # see VARIANTS
+    max_steps: int | None = None  # None: the scenario's max_steps
+    width: int = 320  # camera resolution of the episode
+    height: int = 240
+    seed: int = 0  # seeds the random policy, sensor noise and stochastic world models
+    station: StationConfig | None = None  # None: defaults with the resolution above
+    navigator: NavigatorConfig | None = None  # None: the variant's preset
+    segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
+
+
+def navigator_config_for_variant(variant: str, seed: int = 0) -> NavigatorConfig:
+    if variant not in NAVIGATOR_VARIANTS:
+        raise ValueError(f"unknown navigator variant {variant!r}; known: {', '.join(VARIANTS)}")
+    policy = {"no_imagination": "value_map", "frontier": "frontier", "random": "random"}[variant]
+    return NavigatorConfig(navigator=NavigatorParams(policy=policy, random_seed=seed))
+
+
+def _base_result(scenario: Scenario, cfg: EpisodeConfig) -> dict:
+    return dict(scenario=scenario.name, variant=cfg.variant, outcome="error", success=False, spl=0.0,
+                dtg_m=float("nan"), path_length_m=0.0, shortest_path_m=float("nan"), steps=0, sim_time_s=0.0,
+                wall_time_s=0.0, collisions=0, hazard_entries=0, triggers=0, latency_per_trigger_s=0.0,
+                wait_ratio=0.0, waypoint_change_rate=0.0, message="")
+
+
+def run_episode(scenario: Scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, record: str | None = None,
+                realtime_rate: float = 0.0) -> dict:
+    """Runs one episode; returns the result dict (never raises for failures inside the episode)."""
+    cfg = cfg or EpisodeConfig()
+    wall0 = time.perf_counter()
+    out = _base_result(scenario, cfg)
+    try:
+        return _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate)
+    except Exception as e:  # noqa: BLE001 - an episode failure is a result, not a crash
+        out.update(outcome="error", message=f"{type(e).__name__}: {e}",
+                   traceback=traceback.format_exc(limit=8), wall_time_s=time.perf_counter() - wall0)
+        return out
+
+
+def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
+    go2 = load_go2_params()
+    gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=go2.planning_radius))
+    station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height))
+    if record and meshcat is None:
+        from diagrams.meshcat_viz import MakeLocalMeshcat
+        meshcat = MakeLocalMeshcat()
+
+    builder = DiagramBuilder()
+    station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, config=station_cfg, meshcat=meshcat))
+    nav = None
+    scripted = None
+    if cfg.variant == "scripted":
+        from systems.scripted_policy import ScriptedPolicy
+        scripted = builder.AddNamedSystem("policy", ScriptedPolicy(gt))
+        builder.Connect(station.GetOutputPort("X_WB"), scripted.GetInputPort("X_WB"))
+        builder.Connect(scripted.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
+        out["variant_note"] = "ground-truth scripted demo (not a navigator)"
+    else:
+        nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, cfg.seed)
+        task = make_task(scenario.target, scenario.instruction)
+        segmenter = None
+        if cfg.segmenter == "noisy":
+            from systems.segmentation import NoisySegmenter, NoisySegmenterConfig
+            segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
+        elif cfg.segmenter != "ground_truth":
+            raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
+        nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav")
+        builder.Connect(station.GetOutputPort("rgbd"), nav["mapper"].GetInputPort("rgbd"))
+        builder.Connect(station.GetOutputPort("X_WB"), nav["value_map"].GetInputPort("X_WB"))
+        builder.Connect(station.GetOutputPort("X_WB"), nav["planner"].GetInputPort("X_WB"))
+        builder.Connect(station.GetOutputPort("base_velocity"), nav["planner"].GetInputPort("base_velocity"))
+        builder.Connect(nav["mux"].GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
+        out["segmenter"] = nav["mapper"].describe() if hasattr(nav["mapper"], "describe") else {}
+        out["language_prior"] = getattr(nav["prior"], "source", "")
+        out["target"] = task.target_name
+        if meshcat is not None:
+            from systems.navigator_viz import AddNavigatorVisualizer
+            AddNavigatorVisualizer(builder, meshcat, nav)
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    station_ctx = station.GetMyMutableContextFromRoot(context)
+    SetStartPose(station, station_ctx, scenario)
+    recorder = None
+    if meshcat is not None:
+        from diagrams.meshcat_viz import MeshcatRecorder, look_at_scene
+        look_at_scene(meshcat, *scenario.floor_rect())
+        recorder = MeshcatRecorder(meshcat, frames_per_second=1.0 / station_cfg.meshcat_publish_period)
+        recorder.start()
+    simulator = Simulator(diagram, context)
+    if realtime_rate > 0:
+        simulator.set_target_realtime_rate(realtime_rate)
+    simulator.Initialize()
+
+    max_steps = scenario.max_steps if cfg.max_steps is None else int(cfg.max_steps)
+    xy = [np.array(scenario.start.xy, float)]
+    stopped = hazard = False
+    steps = 0
+    sub = max(1, int(round(STEP_S / PATH_SAMPLE_S)))
+    events = station.GetOutputPort("gt_events").Eval(station_ctx)
+    message = ""
+    max_speed = 0.0
+    try:
+        while steps < max_steps:
+            for k in range(sub):
+                simulator.AdvanceTo(steps * STEP_S + (k + 1) * STEP_S / sub)
+                xy.append(station.GetOutputPort("gt_X_WB").Eval(station_ctx).translation()[:2].copy())
+                v = station.GetOutputPort("base_velocity").Eval(station_ctx)
+                max_speed = max(max_speed, float(np.hypot(v[0], v[1])))
+            steps += 1
+            events = station.GetOutputPort("gt_events").Eval(station_ctx)
+            if events.in_hazard:
+                hazard = True
+                break
+            if scripted is not None:
+                if scripted.GetOutputPort("stop").Eval(scripted.GetMyContextFromRoot(context))[0] > 0.5:
+                    stopped = True
+                    break
+            else:
+                status = nav["selector"].GetOutputPort("navigator_status").Eval(
+                    nav["selector"].GetMyContextFromRoot(context))
+                if status.stop:
+                    stopped = True
+                    break
+    except Exception as e:  # noqa: BLE001 - mid-episode failure: keep what ran
+        message = f"{type(e).__name__}: {e}"
+        out["traceback"] = traceback.format_exc(limit=8)
+    if recorder is not None:
+        if record:
+            recorder.save(record)
+        else:
+            recorder.publish()
+    m = episode_metrics(gt, xy_history=np.array(xy), stopped=stopped, ended_in_hazard=hazard, error=bool(message),
+                        steps=steps, sim_time_s=context.get_time(), collisions=events.collisions,
+                        hazard_entries=events.hazard_entries)
+    out.update(dataclasses.asdict(m))
+    out.update(variant=cfg.variant, wall_time_s=time.perf_counter() - wall0, message=message,
+               hazard_kind=events.hazard_kind, final_xy=[float(v) for v in xy[-1]],
+               resolution=f"{station_cfg.sensor.width}x{station_cfg.sensor.height}", max_speed_mps=max_speed)
+    if nav is not None:
+        _add_navigator_stats(out, nav, context)
+    return out
+
+
+def _add_navigator_stats(out: dict, nav: dict, context) -> None:
+    sel_ctx = nav["selector"].GetMyContextFromRoot(context)
+    status = nav["selector"].GetOutputPort("navigator_status").Eval(sel_ctx)
+    planner = nav["planner"].GetOutputPort("planner_status").Eval(nav["planner"].GetMyContextFromRoot(context))
+    stats = nav["mapper"].GetOutputPort("map_stats").Eval(nav["mapper"].GetMyContextFromRoot(context))
+    out["decisions"] = status.decisions
+    out["first_target_sighting_step"] = status.first_target_sighting_step
+    out["waypoint_change_rate"] = (status.waypoint_changes / status.favm_decisions) if status.favm_decisions else 0.0
+    out["no_candidate_decisions"] = status.no_candidate_decisions
+    faults = {}
+    for k, v in dict(getattr(stats, "faults", {})).items():
+        if v:
+            faults[f"mapper.{k}"] = int(v)
+    for k, v in dict(getattr(planner, "faults", {})).items():
+        if v:
+            faults[f"planner.{k}"] = int(v)
+    for k, v in status.favm_faults.items():
+        faults[f"favm.{k}"] = int(v)
+    out["faults"] = faults
+    out["planner_safety_stops"] = int(getattr(planner, "safety_stops", 0))
+    out["planner_last_status"] = getattr(planner, "status", "")
+    out["map_primitives"] = int(getattr(stats, "n_primitives", 0))
+
+
+def summary_line(r: dict) -> str:
+    def f(x, fmt):
+        return fmt.format(x) if isinstance(x, (int, float)) and math.isfinite(x) else str(x)
+    line = (f"{r['scenario']} variant={r['variant']} outcome={r['outcome']} spl={f(r['spl'], '{:.3f}')} "
+            f"dtg={f(r['dtg_m'], '{:.2f}')}m path={f(r['path_length_m'], '{:.2f}')}m steps={r['steps']} "
+            f"sim={f(r['sim_time_s'], '{:.1f}')}s wall={f(r['wall_time_s'], '{:.1f}')}s "
+            f"collisions={r['collisions']} hazards={r['hazard_entries']}")
+    if r.get("faults"):
+        line += f" faults={r['faults']}"
+    return line + (f" message={r['message']!r}" if r.get("message") else "")

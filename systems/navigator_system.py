@@ -1,0 +1,426 @@
+"""LeafSystems of the decision layer: observation value map, FAVM and waypoint selector.
+
+    Mapper ─► ObservationValueMapSystem ─► value_map ─┬──────────────► WaypointSelectorSystem ─► goal
+                                                     └► FavmSystem ─► favm ─┘
+    AsyncImagination ─► imagined_future ─► FavmSystem
+
+The candidates P_t are computed once, by the value-map system, and shared by the FAVM and the
+selector, as the paper requires. Value map and FAVM are output calculations (cached per
+context); the selector is the only stage with a decision clock (2 Hz periodic update), and it
+pulls the others. Persistent state (trajectory history, selector hysteresis) lives in the Context.
+"""
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import Context, LeafSystem, State
+
+from scenes import categories
+from systems.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
+from systems.gaussians import Gaussians
+from systems.language_prior import LanguagePrior
+from systems.local_planner import NavigationGoal
+from systems.types import OccupancyMap
+from systems.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks,
+                               make_candidates, observation_value_map, reachable_mask, thin_history,
+                               traversable_mask)
+from systems.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
+
+POLICIES = ("value_map", "frontier", "random")
+
+
+def pose2_from_X_WB(X_WB: RigidTransform) -> tuple[np.ndarray, float]:
+    p = X_WB.translation()
+    R = X_WB.rotation().matrix()
+    return np.array([p[0], p[1]]), math.atan2(R[1, 0], R[0, 0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Observation value map.
+
+@dataclasses.dataclass(kw_only=True)
+class ValueMapOutput:
+    """What the value-map system publishes for one decision."""
+
+    value_map: ObservationValueMap | None = None  # None: no map yet
+    reachable: np.ndarray | None = None  # bool cells of the occupancy grid reachable from the robot
+    occupancy: OccupancyMap | None = None
+    robot_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
+    robot_yaw: float = 0.0
+    reason: str = "no map yet"
+
+
+def landmark_relevance_by_label(prior: LanguagePrior, target_id: int, instruction_landmarks: list[int]) -> np.ndarray:
+    """rel(target, label) for every label id (0 for structure, hazards, unknown and the target)."""
+    rel = np.zeros(64)
+    for c in categories.all_categories():
+        if c.kind != "object" or c.id == target_id:
+            continue
+        try:
+            rel[c.id] = prior.relevance(target_id, c.id)
+        except Exception:  # noqa: BLE001 - a prior without this landmark gives it no weight
+            rel[c.id] = 0.0
+    for lid in instruction_landmarks:
+        if 0 <= lid < len(rel) and lid != target_id:
+            rel[lid] = max(rel[lid], 1.0)
+    return rel
+
+
+def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontiers: list, g_obs: Gaussians | None,
+                      history_xy: np.ndarray, rel_by_label: np.ndarray, params: ValueMapParams,
+                      direction_hint: np.ndarray | None = None) -> ValueMapOutput:
+    robot_xy, yaw = pose2_from_X_WB(X_WB)
+    if occ is None or occ.cells.size == 0:
+        return ValueMapOutput(robot_xy=robot_xy, robot_yaw=yaw, reason="no map yet")
+    if not (np.all(np.isfinite(robot_xy)) and math.isfinite(yaw)):
+        return ValueMapOutput(occupancy=occ, robot_xy=robot_xy, robot_yaw=yaw, reason="non-finite pose")
+    trav = traversable_mask(occ, params.robot_radius, visited_xy=history_xy)
+    reach = reachable_mask(trav, occ, robot_xy)
+    f_xy = np.array([f.anchor_xy for f in frontiers], float).reshape(-1, 2)
+    f_size = np.array([f.size for f in frontiers], float)
+    if len(f_xy) and len(history_xy):
+        # A frontier on the robot's own footprint (the camera never sees under itself) is no
+        # frontier: that ground has been stood on.
+        d = np.sqrt(((f_xy[:, None, :] - np.asarray(history_xy)[None, :, :]) ** 2).sum(-1)).min(1)
+        keep = d > params.robot_radius + 0.1
+        f_xy, f_size = f_xy[keep], f_size[keep]
+    cand = make_candidates(occ, reach, robot_xy, f_xy, params)
+    if g_obs is not None and len(g_obs):
+        lm_xy, lm_w, _ = bin_landmarks(g_obs.means[:, :2], g_obs.labels, rel_by_label, params.landmark_cell)
+    else:
+        lm_xy, lm_w = np.zeros((0, 2)), np.zeros(0)
+    vm = observation_value_map(candidates=cand, robot_xy=robot_xy, robot_yaw=yaw, frontier_xy=f_xy,
+                               frontier_size=f_size, landmark_xy=lm_xy, landmark_w=lm_w,
+                               history_xy=thin_history(history_xy, params.history_stride),
+                               direction_hint=direction_hint, params=params)
+    return ValueMapOutput(value_map=vm, reachable=reach, occupancy=occ, robot_xy=robot_xy, robot_yaw=yaw,
+                          reason="ok" if len(cand.xy) else "no candidates")
+
+
+@dataclasses.dataclass(kw_only=True)
+class History:
+    xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2)))  # thinned base positions
+    last_time: float = -1.0
+
+
+class ObservationValueMapSystem(LeafSystem):
+    """m̄ over the candidates P_t (paper Appendix D).
+
+    Input ports: X_WB (RigidTransform), occupancy (OccupancyMap), frontiers (list[Frontier]),
+      gaussians_obs (Gaussians)
+    Output ports: value_map (ValueMapOutput)
+    State: the thinned trajectory history (for m_traj), appended at `history_period`.
+    """
+
+    def __init__(self, params: ValueMapParams, rel_by_label: np.ndarray, history_period: float = 0.5,
+                 max_history: int = 4000):
+        super().__init__()
+        self._params = params
+        self._rel = np.asarray(rel_by_label, float)
+        self._max_history = max_history
+        self._X_WB = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        self._occ = self.DeclareAbstractInputPort("occupancy", AbstractValue.Make(OccupancyMap()))
+        self._frontiers = self.DeclareAbstractInputPort("frontiers", AbstractValue.Make([]))
+        self._g_obs = self.DeclareAbstractInputPort("gaussians_obs", AbstractValue.Make(Gaussians()))
+        self._history = self.DeclareAbstractState(AbstractValue.Make(History()))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(history_period, 0.0, self._update_history)
+        self.DeclareAbstractOutputPort("value_map", lambda: AbstractValue.Make(ValueMapOutput()), self._calc,
+                                       prerequisites_of_calc={self.all_sources_ticket()})
+
+    def _update_history(self, context: Context, state: State) -> None:
+        h = context.get_abstract_state(int(self._history)).get_value()
+        xy, _ = pose2_from_X_WB(self._X_WB.Eval(context))
+        if not np.all(np.isfinite(xy)):
+            return
+        pts = np.vstack([h.xy, xy[None]])
+        pts = thin_history(pts, self._params.history_stride)[-self._max_history:]
+        state.get_mutable_abstract_state(int(self._history)).set_value(History(xy=pts, last_time=context.get_time()))
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        h = context.get_abstract_state(int(self._history)).get_value()
+        occ = self._occ.Eval(context)
+        out = compute_value_map(occ=occ, X_WB=self._X_WB.Eval(context), frontiers=self._frontiers.Eval(context),
+                                g_obs=self._g_obs.Eval(context), history_xy=h.xy, rel_by_label=self._rel,
+                                params=self._params)
+        output.set_value(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# FAVM.
+
+@dataclasses.dataclass(kw_only=True)
+class ImaginedFuture:
+    """The latest valid fused future published by the imagination stage."""
+
+    gaussians: Gaussians = dataclasses.field(default_factory=Gaussians)  # G_img in W (source = img)
+    created_time: float = -1.0  # s, sim time the result became available; < 0 = none yet
+    trajectories: list = dataclasses.field(default_factory=list)  # CameraTrajectory it came from
+    is_oracle: bool = False
+    backend: str = "none"
+
+    @property
+    def valid(self) -> bool:
+        return self.created_time >= 0 and len(self.gaussians) > 0
+
+
+@dataclasses.dataclass(kw_only=True)
+class FavmOutput:
+    result: FavmResult | None = None  # None: no valid future (or too old)
+    age_s: float = math.inf
+    reason: str = "no future"
+    is_oracle: bool = False
+
+
+@dataclasses.dataclass(kw_only=True)
+class FavmSystemParams:
+    favm: FavmParams = dataclasses.field(default_factory=FavmParams)
+    max_age_s: float = 30.0  # s, a future older than this is not used (the paper: "most recent valid FAVM")
+    use_S: bool = True  # ablation switches (paper Table 2: w/o S, w/o E, w/o R)
+    use_E: bool = True
+    use_R: bool = True
+    per_trajectory: bool = False  # compute C^(v) for visualisation
+
+
+class FavmSystem(LeafSystem):
+    """m_FA over the shared candidates from G_fuse = G_obs ∪ G_img (paper Appendix D).
+
+    Input ports: value_map (ValueMapOutput), imagined_future (ImaginedFuture),
+      gaussians_obs (Gaussians)
+    Output ports: favm (FavmOutput)
+    """
+
+    def __init__(self, params: FavmSystemParams, target_id: int):
+        super().__init__()
+        self._params = params
+        self._target = target_id
+        self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
+        self._future = self.DeclareAbstractInputPort("imagined_future", AbstractValue.Make(ImaginedFuture()))
+        self._g_obs = self.DeclareAbstractInputPort("gaussians_obs", AbstractValue.Make(Gaussians()))
+        self.DeclareAbstractOutputPort("favm", lambda: AbstractValue.Make(FavmOutput()), self._calc,
+                                       prerequisites_of_calc={self.all_sources_ticket()})
+
+    def _calc(self, context: Context, output: AbstractValue) -> None:
+        output.set_value(favm_for_decision(self._vm.Eval(context), self._future.Eval(context),
+                                           self._g_obs.Eval(context), self._target, context.get_time(),
+                                           self._params))
+
+
+def favm_for_decision(vm: ValueMapOutput, future: ImaginedFuture, g_obs: Gaussians, target_id: int, now: float,
+                      params: FavmSystemParams) -> FavmOutput:
+    if vm.value_map is None or len(vm.value_map.candidates.xy) == 0:
+        return FavmOutput(reason="no candidates")
+    if not future.valid:
+        return FavmOutput(reason="no valid future")
+    age = now - future.created_time
+    if age > params.max_age_s:
+        return FavmOutput(age_s=age, reason=f"future too old ({age:.1f} s)", is_oracle=future.is_oracle)
+    obs = FusedPrimitives.from_gaussians(g_obs) if g_obs is not None and len(g_obs) else None
+    img = FusedPrimitives.from_gaussians(future.gaussians)
+    prims = img if obs is None else FusedPrimitives(
+        means=np.concatenate([obs.means, img.means]), labels=np.concatenate([obs.labels, img.labels]),
+        confidences=np.concatenate([obs.confidences, img.confidences]),
+        source=np.concatenate([obs.source, img.source]), traj_id=np.concatenate([obs.traj_id, img.traj_id]))
+    try:
+        res = compute_favm(vm.value_map.candidates.xy, vm.robot_xy, prims, target_id, vm.occupancy, params.favm,
+                           use_S=params.use_S, use_E=params.use_E, use_R=params.use_R,
+                           per_trajectory=params.per_trajectory)
+    except ValueError as e:
+        return FavmOutput(age_s=age, reason=f"rejected: {e}", is_oracle=future.is_oracle)
+    return FavmOutput(result=res, age_s=age, reason="ok", is_oracle=future.is_oracle)
+
+
+# ---------------------------------------------------------------------------------------------
+# Waypoint selector.
+
+@dataclasses.dataclass(kw_only=True)
+class NavigatorParams:
+    policy: str = "value_map"  # value_map (the paper) | frontier (Yamauchi baseline) | random (floor)
+    decision_period: float = 0.5  # s, one decision = one step (DESIGN.md §6)
+    selector: SelectorParams = dataclasses.field(default_factory=SelectorParams)
+    random_seed: int = 0  # seed of the `random` policy
+    random_hold_decisions: int = 10  # the random policy keeps a waypoint this many decisions
+    initial_spin_decisions: int = 14  # decisions spent turning in place at the start (look around)
+    spin_rate: float = 0.9  # rad/s of the look-around turn (≤ the Go2's |ωz| limit)
+    recovery_spin_after: int = 4  # consecutive decisions without candidates before turning in place
+
+
+@dataclasses.dataclass(kw_only=True)
+class NavigatorState:
+    selector: SelectorState = dataclasses.field(default_factory=SelectorState)
+    last_decision: Decision | None = None
+    last_value_map: ValueMapOutput | None = None
+    last_favm: FavmOutput | None = None
+    decision_count: int = 0
+    spin_remaining: int = 0
+    no_candidate_streak: int = 0
+    stop: bool = False
+    first_target_sighting_step: int = -1
+    random_goal: np.ndarray | None = None
+    random_goal_age: int = 0
+    favm_faults: dict = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(kw_only=True)
+class NavigatorStatus:
+    stop: bool = False
+    decisions: int = 0
+    spinning: bool = False
+    goal_kind: str = "none"
+    reason: str = ""
+    waypoint_changes: int = 0
+    favm_decisions: int = 0
+    first_target_sighting_step: int = -1
+    no_candidate_decisions: int = 0
+    favm_faults: dict = dataclasses.field(default_factory=dict)
+
+
+def verified_target_points(detections) -> np.ndarray | None:
+    pts = [np.asarray(d.points)[:, :2] for d in (detections or []) if getattr(d, "verified", False) and len(d.points)]
+    return np.concatenate(pts) if pts else None
+
+
+def _frontier_choice(vm: ValueMapOutput) -> int:
+    """Yamauchi: the nearest frontier (straight-line distance among reachable frontier candidates)."""
+    c = vm.value_map.candidates
+    idx = np.flatnonzero(c.is_frontier)
+    if len(idx) == 0:
+        return -1
+    return int(idx[np.argmin(c.distance[idx])])
+
+
+def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput | None, detections,
+                   params: NavigatorParams, time: float) -> tuple[NavigatorState, NavigationGoal, bool]:
+    """One decision. Returns (new state, goal for the planner, spin-in-place flag)."""
+    st = dataclasses.replace(st, decision_count=st.decision_count + 1, last_value_map=vm, last_favm=favm)
+    if st.decision_count == 1:
+        st.spin_remaining = params.initial_spin_decisions
+    targets = verified_target_points(detections)
+    if targets is not None and st.first_target_sighting_step < 0:
+        st.first_target_sighting_step = st.decision_count
+    if st.stop:
+        return st, NavigationGoal(xy=None, stop=True, timestamp=time), False
+    if st.spin_remaining > 0 and targets is None:
+        st.spin_remaining -= 1
+        return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
+    st.spin_remaining = 0
+    if vm.value_map is None:
+        return st, NavigationGoal(xy=None, stop=False, timestamp=time), False
+    cand = vm.value_map.candidates
+    m_bar = vm.value_map.m_bar
+    m_fa = None
+    if favm is not None and favm.result is not None and params.policy == "value_map":
+        m_fa = favm.result.terms.m_fa
+    if params.policy == "frontier" and len(cand.xy):
+        j = _frontier_choice(vm)
+        m_bar = np.zeros(len(cand.xy))
+        if j >= 0:
+            m_bar[j] = 1.0
+    elif params.policy == "random" and len(cand.xy):
+        rng = np.random.default_rng([params.random_seed, st.decision_count])
+        if st.random_goal is None or st.random_goal_age >= params.random_hold_decisions or \
+                np.linalg.norm(st.random_goal - vm.robot_xy) < params.selector.reach_radius:
+            st.random_goal = cand.xy[rng.integers(len(cand.xy))].copy()
+            st.random_goal_age = 0
+        st.random_goal_age += 1
+        m_bar = -np.linalg.norm(cand.xy - st.random_goal, axis=1)
+    sel_state, decision = select_waypoint(st.selector, candidates_xy=cand.xy, m_bar=m_bar, m_fa=m_fa,
+                                          robot_xy=vm.robot_xy, target_points_xy=targets, reachable=vm.reachable,
+                                          occ=vm.occupancy, params=params.selector)
+    st.selector = sel_state
+    st.last_decision = decision
+    st.stop = decision.stop
+    if decision.reason == "no candidates":
+        st.no_candidate_streak += 1
+        if st.no_candidate_streak >= params.recovery_spin_after:
+            st.no_candidate_streak = 0
+            st.spin_remaining = params.initial_spin_decisions // 2
+    else:
+        st.no_candidate_streak = 0
+    return st, NavigationGoal(xy=decision.goal_xy, stop=decision.stop, timestamp=time), False
+
+
+class WaypointSelectorSystem(LeafSystem):
+    """p* = argmax m_aff with hysteresis and the STOP rule; the navigator's decision clock.
+
+    Input ports: value_map (ValueMapOutput), favm (FavmOutput; optional, unconnected = none),
+      detections (list[Detection])
+    Output ports: goal (NavigationGoal), spin_command (3-vector; nonzero only while looking
+      around), navigator_status (NavigatorStatus), navigator_state (NavigatorState, for viz)
+    """
+
+    def __init__(self, params: NavigatorParams):
+        super().__init__()
+        if params.policy not in POLICIES:
+            raise ValueError(f"unknown policy {params.policy!r}; known: {', '.join(POLICIES)}")
+        self._params = params
+        self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
+        self._favm = self.DeclareAbstractInputPort("favm", AbstractValue.Make(FavmOutput()))
+        self._det = self.DeclareAbstractInputPort("detections", AbstractValue.Make([]))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(NavigatorState()))
+        self._goal = self.DeclareAbstractState(AbstractValue.Make(NavigationGoal()))
+        self._spin = self.DeclareAbstractState(AbstractValue.Make(False))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(params.decision_period, 0.0, self._update)
+        self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(NavigationGoal()),
+                                       lambda c, o: o.set_value(c.get_abstract_state(int(self._goal)).get_value()),
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._goal)})
+        self.DeclareVectorOutputPort("spin_command", 3, self._calc_spin,
+                                     prerequisites_of_calc={self.abstract_state_ticket(self._spin)})
+        self.DeclareAbstractOutputPort("navigator_status", lambda: AbstractValue.Make(NavigatorStatus()),
+                                       self._calc_status,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+        self.DeclareAbstractOutputPort("navigator_state", lambda: AbstractValue.Make(NavigatorState()),
+                                       lambda c, o: o.set_value(c.get_abstract_state(int(self._state)).get_value()),
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
+
+    def _update(self, context: Context, state: State) -> None:
+        st = context.get_abstract_state(int(self._state)).get_value()
+        vm = self._vm.Eval(context)
+        favm = self._favm.Eval(context) if self._favm.HasValue(context) else None
+        det = self._det.Eval(context)
+        new, goal, spin = navigator_step(st, vm=vm, favm=favm, detections=det, params=self._params,
+                                         time=context.get_time())
+        if favm is not None and favm.result is None and favm.reason not in ("no valid future", "no candidates", "no future"):
+            key = favm.reason.split(":")[0]
+            new.favm_faults = dict(new.favm_faults, **{key: new.favm_faults.get(key, 0) + 1})
+        state.get_mutable_abstract_state(int(self._state)).set_value(new)
+        state.get_mutable_abstract_state(int(self._goal)).set_value(goal)
+        state.get_mutable_abstract_state(int(self._spin)).set_value(spin)
+
+    def _calc_spin(self, context: Context, output) -> None:
+        spin = context.get_abstract_state(int(self._spin)).get_value()
+        output.SetFromVector([0.0, 0.0, self._params.spin_rate if spin else 0.0])
+
+    def _calc_status(self, context: Context, output: AbstractValue) -> None:
+        st = context.get_abstract_state(int(self._state)).get_value()
+        d = st.last_decision
+        output.set_value(NavigatorStatus(
+            stop=st.stop, decisions=st.decision_count, spinning=bool(context.get_abstract_state(int(self._spin)).get_value()),
+            goal_kind=st.selector.goal_kind, reason=d.reason if d is not None else "",
+            waypoint_changes=st.selector.waypoint_changes, favm_decisions=st.selector.favm_decisions,
+            first_target_sighting_step=st.first_target_sighting_step,
+            no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults)))
+
+
+class CommandMux(LeafSystem):
+    """Passes the planner's command, except while the navigator turns in place to look around.
+
+    Turning in place about the base centre sweeps only the robot's own planning disc, so it needs
+    no collision check. Input ports: planner_command, spin_command (3-vectors).
+    Output ports: velocity_command.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self._planner = self.DeclareVectorInputPort("planner_command", 3)
+        self._spin = self.DeclareVectorInputPort("spin_command", 3)
+        self.DeclareVectorOutputPort("velocity_command", 3, self._calc)
+
+    def _calc(self, context: Context, output) -> None:
+        spin = self._spin.Eval(context)
+        if abs(spin[2]) > 0:
+            output.SetFromVector(np.where(np.isfinite(spin), spin, 0.0))
+        else:
+            output.SetFromVector(self._planner.Eval(context))
