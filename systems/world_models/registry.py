@@ -1,0 +1,84 @@
+"""World-model factory: ``make_world_model(name, config, scenario=None)`` (DESIGN.md §8).
+
+Names: "layout" (default, training-free; systems/world_models/layout.py, imported lazily),
+"oracle" / "noisy_oracle" (simulation only, the clearly labelled upper bound: they need the
+scenario whose true scene they render), "none" (the paper's No Imagination row).
+
+``config`` is the backend's config dataclass (``config_type(name)``), a dict / YAML text of it
+(loaded with pydrake's yaml_load_typed, so a typo in a key is an error), or None for defaults.
+"""
+
+import dataclasses
+
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+
+from systems.world_models.base import NoImagination
+
+WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none")
+ORACLE_NAMES = ("oracle", "noisy_oracle")
+
+
+def config_type(name: str):
+    """The config dataclass of a backend (None for "none"; the layout module's own for "layout")."""
+    name = _canonical(name)
+    if name == "oracle":
+        from systems.world_models.oracle import OracleConfig
+        return OracleConfig
+    if name == "noisy_oracle":
+        from systems.world_models.oracle import NoisyOracleConfig
+        return NoisyOracleConfig
+    if name == "layout":
+        try:
+            from systems.world_models import layout
+        except ImportError as e:
+            raise ValueError(f"world model 'layout' is not available: {e}") from e
+        return getattr(layout, "LayoutConfig", None)
+    return None
+
+
+def _canonical(name: str) -> str:
+    key = str(name).strip().lower().replace("-", "_")
+    if key not in WORLD_MODEL_NAMES:
+        raise ValueError(f"unknown world model {name!r}; known: {', '.join(WORLD_MODEL_NAMES)}")
+    return key
+
+
+def _load_config(name: str, config):
+    if config is None or dataclasses.is_dataclass(config):
+        return config
+    schema = config_type(name)
+    if schema is None:
+        raise ValueError(f"world model {name!r} takes no config, got {type(config).__name__}")
+    text = yaml.safe_dump(config) if isinstance(config, dict) else str(config)
+    return yaml_load_typed(schema=schema, data=text)
+
+
+def make_world_model(name: str, config=None, scenario=None):
+    """Builds a WorldModel by name.
+
+    scenario: a scenes.scenario.Scenario (or file path, LabelledMesh, SceneRaycaster) — required by
+    the oracles (simulation only), ignored by the others.  Raises ValueError for an unknown name,
+    a missing scenario or a bad config.
+    """
+    key = _canonical(name)
+    if key == "none":
+        return NoImagination()
+    config = _load_config(key, config)
+    if key == "layout":
+        try:
+            from systems.world_models.layout import LayoutWorldModel
+        except ImportError as e:
+            raise ValueError(f"world model 'layout' is not available: {e}") from e
+        return LayoutWorldModel(config) if config is not None else LayoutWorldModel()
+    if scenario is None:
+        raise ValueError(f"world model {key!r} is a simulation-only oracle: it needs the scenario "
+                         "(the true scene it renders)")
+    from systems.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
+    if key == "oracle":
+        if config is not None and not isinstance(config, OracleConfig):
+            raise ValueError(f"oracle config must be an OracleConfig, got {type(config).__name__}")
+        return OracleWorldModel(scenario, config)
+    if config is not None and not isinstance(config, NoisyOracleConfig):
+        raise ValueError(f"noisy_oracle config must be a NoisyOracleConfig, got {type(config).__name__}")
+    return NoisyOracleWorldModel(scenario, config)
