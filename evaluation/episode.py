@@ -45,6 +45,7 @@ class EpisodeConfig:
     station: StationConfig | None = None  # None: defaults with the resolution above
     navigator: NavigatorConfig | None = None  # None: the variant's preset
     segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
+    faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/fault_injection.py)
 
 
 def navigator_config_for_variant(variant: str, seed: int = 0) -> NavigatorConfig:
@@ -103,9 +104,19 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
         elif cfg.segmenter != "ground_truth":
             raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
         nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav")
-        builder.Connect(station.GetOutputPort("rgbd"), nav["mapper"].GetInputPort("rgbd"))
-        builder.Connect(station.GetOutputPort("X_WB"), nav["value_map"].GetInputPort("X_WB"))
-        builder.Connect(station.GetOutputPort("X_WB"), nav["planner"].GetInputPort("X_WB"))
+        rgbd_port, pose_port = station.GetOutputPort("rgbd"), station.GetOutputPort("X_WB")
+        if cfg.faults:
+            from systems.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault
+            windows = [parse_fault(f) for f in cfg.faults]
+            frame_inj = builder.AddNamedSystem("rgbd_faults", RgbdFaultInjector(windows))
+            pose_inj = builder.AddNamedSystem("pose_faults", PoseFaultInjector(windows))
+            builder.Connect(rgbd_port, frame_inj.GetInputPort("rgbd_in"))
+            builder.Connect(pose_port, pose_inj.GetInputPort("X_WB_in"))
+            rgbd_port, pose_port = frame_inj.GetOutputPort("rgbd"), pose_inj.GetOutputPort("X_WB")
+            out["injected_faults"] = list(cfg.faults)
+        builder.Connect(rgbd_port, nav["mapper"].GetInputPort("rgbd"))
+        builder.Connect(pose_port, nav["value_map"].GetInputPort("X_WB"))
+        builder.Connect(pose_port, nav["planner"].GetInputPort("X_WB"))
         builder.Connect(station.GetOutputPort("base_velocity"), nav["planner"].GetInputPort("base_velocity"))
         builder.Connect(nav["mux"].GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
         out["segmenter"] = nav["mapper"].describe() if hasattr(nav["mapper"], "describe") else {}
@@ -197,6 +208,8 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
             faults[f"planner.{k}"] = int(v)
     for k, v in status.favm_faults.items():
         faults[f"favm.{k}"] = int(v)
+    if status.pose_faults:
+        faults["navigator.pose_jump_or_nan"] = int(status.pose_faults)
     out["faults"] = faults
     out["planner_safety_stops"] = int(getattr(planner, "safety_stops", 0))
     out["planner_last_status"] = getattr(planner, "status", "")

@@ -1,13 +1,15 @@
 #!/usr/bin/env python
-"""Run one simulated episode of the navigation station, optionally watched in Meshcat.
+"""Run one simulated episode of the navigator (or a baseline), optionally watched in Meshcat.
 
-    python scripts/simulate.py --scenario scenes/builtin/cat_behind_sofa.yaml --policy scripted \
+    python scripts/simulate.py --scenario scenes/builtin/cat_behind_sofa.yaml --variant no_imagination \
         --record out/episode.html --out out/result.json
 
 ``--scenario`` takes a scenario file or FAMILY:SEED (procedural, scenes.generator.generate).
-``--policy scripted`` is a GROUND-TRUTH DEMO, not the navigator: it follows the shortest path
-on the ground-truth navigability grid toward the target's success region and issues STOP once
-inside it. One step is 0.5 s of simulated time; the episode ends on STOP, on a hazard or after
+``--variant`` picks the navigator: ``no_imagination`` (the paper's observation-based value map,
+"No Imagination" row), ``frontier`` (nearest-frontier baseline), ``random`` (sanity floor), or
+``scripted``: a GROUND-TRUTH DEMO, not a navigator, that follows the shortest path on the
+ground-truth grid and issues STOP once inside the success region (``--policy scripted`` is the
+same). One step is 0.5 s of simulated time; the episode ends on STOP, on a hazard or after
 ``max_steps``. The result (evaluation.metrics.episode_metrics plus run information) is printed
 as one line and optionally written as JSON. No exception escapes: a failure becomes outcome
 "error" with a message.
@@ -25,16 +27,10 @@ import traceback
 from pathlib import Path
 
 import numpy as np
-from pydrake.all import DiagramBuilder, Simulator
 
-from diagrams.meshcat_viz import MakeLocalMeshcat, MeshcatRecorder, look_at_scene
-from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
-from evaluation.metrics import GroundTruth, episode_metrics
-from scenes.grid import build_nav_grid
+from diagrams.meshcat_viz import MakeLocalMeshcat
+from evaluation.episode import VARIANTS, EpisodeConfig, run_episode, summary_line
 from scenes.scenario import Scenario, ScenarioError, load_scenario
-from systems.go2_params import load_go2_params
-from systems.rgbd_sensor import SensorConfig
-from systems.scripted_policy import ScriptedPolicy
 
 STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
 
@@ -70,76 +66,11 @@ def parse_resolution(text: str) -> tuple[int, int]:
     return w, h
 
 
-def run_episode(scenario: Scenario, *, policy: str = "scripted", max_steps: int | None = None,
-                resolution: tuple[int, int] = (640, 480), meshcat=None, record: str | None = None,
-                station_config: StationConfig | None = None, realtime_rate: float = 0.0) -> dict:
-    """Builds the station, runs one episode, returns the metrics dict. Raises on failure."""
-    if policy != "scripted":
-        raise ValueError(f"unknown policy {policy!r}; available: scripted")
-    wall0 = time.perf_counter()
-    params = load_go2_params()
-    gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=params.planning_radius))
-    config = station_config or StationConfig(sensor=SensorConfig(width=resolution[0], height=resolution[1]))
-    if record and meshcat is None:
-        meshcat = MakeLocalMeshcat()
-
-    builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, config=config, meshcat=meshcat))
-    scripted = builder.AddNamedSystem("policy", ScriptedPolicy(gt))
-    builder.Connect(station.GetOutputPort("X_WB"), scripted.GetInputPort("X_WB"))
-    builder.Connect(scripted.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
-    diagram = builder.Build()
-    context = diagram.CreateDefaultContext()
-    station_context = station.GetMyMutableContextFromRoot(context)
-    SetStartPose(station, station_context, scenario)
-    recorder = None
-    if meshcat is not None:
-        look_at_scene(meshcat, *scenario.floor_rect())
-        # Always record: a live viewer gets the replay slider at the end, --record the file.
-        recorder = MeshcatRecorder(meshcat, frames_per_second=1.0 / config.meshcat_publish_period)
-        recorder.start()
-    simulator = Simulator(diagram, context)
-    if realtime_rate > 0:
-        simulator.set_target_realtime_rate(realtime_rate)
-    simulator.Initialize()
-
-    max_steps = scenario.max_steps if max_steps is None else int(max_steps)
-    xy = [np.array(scenario.start.xy, float)]
-    stopped = hazard = False
-    steps = 0
-    events = station.GetOutputPort("gt_events").Eval(station_context)
-    while steps < max_steps:
-        simulator.AdvanceTo((steps + 1) * STEP_S)
-        steps += 1
-        xy.append(station.GetOutputPort("gt_X_WB").Eval(station_context).translation()[:2].copy())
-        events = station.GetOutputPort("gt_events").Eval(station_context)
-        if events.in_hazard:
-            hazard = True
-            break
-        if scripted.GetOutputPort("stop").Eval(scripted.GetMyContextFromRoot(context))[0] > 0.5:
-            stopped = True
-            break
-    sim_time = context.get_time()
-    if recorder is not None:
-        if record:
-            recorder.save(record)
-        else:
-            recorder.publish()
-    m = episode_metrics(gt, xy_history=np.array(xy), stopped=stopped, ended_in_hazard=hazard,
-                        error=False, steps=steps, sim_time_s=sim_time, collisions=events.collisions,
-                        hazard_entries=events.hazard_entries)
-    out = dataclasses.asdict(m)
-    out.update(policy=policy, variant="scripted_gt_demo", wall_time_s=time.perf_counter() - wall0,
-               hazard_kind=events.hazard_kind, final_xy=[float(v) for v in xy[-1]],
-               resolution=f"{config.sensor.width}x{config.sensor.height}", message="")
-    return out
-
-
-def error_result(scenario_name: str, policy: str, message: str, wall_time_s: float) -> dict:
-    return dict(scenario=scenario_name, policy=policy, variant="scripted_gt_demo", outcome="error",
-                success=False, spl=0.0, dtg_m=float("nan"), path_length_m=0.0,
-                shortest_path_m=float("nan"), steps=0, sim_time_s=0.0, wall_time_s=wall_time_s,
-                collisions=0, hazard_entries=0, hazard_kind="", message=message)
+def error_result(scenario_name: str, variant: str, message: str, wall_time_s: float) -> dict:
+    return dict(scenario=scenario_name, variant=variant, outcome="error", success=False, spl=0.0,
+                dtg_m=float("nan"), path_length_m=0.0, shortest_path_m=float("nan"), steps=0, sim_time_s=0.0,
+                wall_time_s=wall_time_s, collisions=0, hazard_entries=0, triggers=0, latency_per_trigger_s=0.0,
+                wait_ratio=0.0, waypoint_change_rate=0.0, message=message)
 
 
 def _json_safe(obj):
@@ -152,16 +83,6 @@ def _json_safe(obj):
     if isinstance(obj, np.generic):
         return _json_safe(obj.item())
     return obj
-
-
-def summary_line(r: dict) -> str:
-    def f(x, fmt):
-        return fmt.format(x) if isinstance(x, (int, float)) and math.isfinite(x) else str(x)
-    line = (f"{r['scenario']} policy={r['policy']} outcome={r['outcome']} spl={f(r['spl'], '{:.3f}')} "
-            f"dtg={f(r['dtg_m'], '{:.2f}')}m path={f(r['path_length_m'], '{:.2f}')}m steps={r['steps']} "
-            f"sim={f(r['sim_time_s'], '{:.1f}')}s wall={f(r['wall_time_s'], '{:.1f}')}s "
-            f"collisions={r['collisions']} hazards={r['hazard_entries']}")
-    return line + (f" message={r['message']!r}" if r.get("message") else "")
 
 
 class _ArgumentParser(argparse.ArgumentParser):
@@ -184,13 +105,17 @@ def _write_result(path: str, result: dict) -> bool:
 def main(argv=None) -> int:
     ap = _ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", required=True, help="scenario YAML file or FAMILY:SEED")
-    ap.add_argument("--policy", default="scripted", choices=["scripted"],
-                    help="scripted = ground-truth shortest-path demo (not the navigator)")
+    ap.add_argument("--variant", default="no_imagination", choices=list(VARIANTS),
+                    help="navigator variant (scripted = ground-truth demo, not a navigator)")
+    ap.add_argument("--policy", choices=["scripted"], help="alias: --policy scripted = --variant scripted")
+    ap.add_argument("--segmenter", default="ground_truth", choices=["ground_truth", "noisy"],
+                    help="label source: the sensor's ground-truth labels, or them with a noise model")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the random policy / noise models")
     ap.add_argument("--meshcat", action="store_true", help="serve Meshcat on localhost, print URL")
     ap.add_argument("--record", metavar="OUT.html", help="write a self-contained Meshcat replay")
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
-    ap.add_argument("--resolution", default="640x480", help="camera WxH (default 640x480)")
+    ap.add_argument("--resolution", default="320x240", help="camera WxH (default 320x240)")
     ap.add_argument("--realtime", type=float, default=0.0,
                     help="target real-time rate when watching live (0 = as fast as possible)")
     wall0 = time.perf_counter()
@@ -216,16 +141,17 @@ def main(argv=None) -> int:
         if args.meshcat:
             meshcat = MakeLocalMeshcat()
             print(f"Meshcat: {meshcat.web_url()}", flush=True)
-        result = run_episode(scenario, policy=args.policy, max_steps=args.max_steps,
-                             resolution=resolution, meshcat=meshcat, record=args.record,
-                             realtime_rate=args.realtime)
+        variant = "scripted" if args.policy == "scripted" else args.variant
+        cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
+                            height=resolution[1], seed=args.seed, segmenter=args.segmenter)
+        result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
-        result = error_result(name, args.policy, f"scenario rejected: {e}", time.perf_counter() - wall0)
+        result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)
     except KeyboardInterrupt:
-        result = error_result(name, args.policy, "interrupted", time.perf_counter() - wall0)
+        result = error_result(name, args.variant, "interrupted", time.perf_counter() - wall0)
     except Exception as e:  # noqa: BLE001 - the contract: nothing escapes, errors become results
         traceback.print_exc(file=sys.stderr)
-        result = error_result(name, args.policy, f"{type(e).__name__}: {e}", time.perf_counter() - wall0)
+        result = error_result(name, args.variant, f"{type(e).__name__}: {e}", time.perf_counter() - wall0)
     print(summary_line(result), flush=True)
     if args.meshcat and sys.stdin.isatty():
         try:

@@ -245,6 +245,10 @@ class NavigatorParams:
     initial_spin_decisions: int = 14  # decisions spent turning in place at the start (look around)
     spin_rate: float = 0.9  # rad/s of the look-around turn (≤ the Go2's |ωz| limit)
     recovery_spin_after: int = 4  # consecutive decisions without candidates before turning in place
+    # A base displacement between two decisions larger than this is a localisation fault (the Go2
+    # moves ≤ 0.25 m per 0.5 s step): the decision is skipped (goal held, no STOP) and counted.
+    pose_jump_threshold: float = 1.0  # m
+    stop_confirm_decisions: int = 2  # STOP only after this many consecutive decisions agree
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -261,6 +265,10 @@ class NavigatorState:
     random_goal: np.ndarray | None = None
     random_goal_age: int = 0
     favm_faults: dict = dataclasses.field(default_factory=dict)
+    last_robot_xy: np.ndarray | None = None
+    pose_faults: int = 0
+    stop_votes: int = 0
+    last_goal: NavigationGoal | None = None
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -275,6 +283,7 @@ class NavigatorStatus:
     first_target_sighting_step: int = -1
     no_candidate_decisions: int = 0
     favm_faults: dict = dataclasses.field(default_factory=dict)
+    pose_faults: int = 0
 
 
 def verified_target_points(detections) -> np.ndarray | None:
@@ -302,6 +311,17 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         st.first_target_sighting_step = st.decision_count
     if st.stop:
         return st, NavigationGoal(xy=None, stop=True, timestamp=time), False
+    # Localisation sanity: a jump or a non-finite pose skips the decision (goal held).
+    xy = vm.robot_xy
+    if not np.all(np.isfinite(xy)) or (st.last_robot_xy is not None and
+                                       np.linalg.norm(xy - st.last_robot_xy) > params.pose_jump_threshold):
+        st.pose_faults += 1
+        st.stop_votes = 0
+        if np.all(np.isfinite(xy)):
+            st.last_robot_xy = xy.copy()
+        held = st.last_goal or NavigationGoal(xy=None, stop=False, timestamp=time)
+        return st, dataclasses.replace(held, stop=False), False
+    st.last_robot_xy = xy.copy()
     if st.spin_remaining > 0 and targets is None:
         st.spin_remaining -= 1
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
@@ -331,7 +351,16 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           occ=vm.occupancy, params=params.selector)
     st.selector = sel_state
     st.last_decision = decision
-    st.stop = decision.stop
+    if decision.stop:
+        st.stop_votes += 1
+        if st.stop_votes < params.stop_confirm_decisions:
+            # Not yet confirmed: hold position (goal = here) and decide again next step.
+            goal = NavigationGoal(xy=vm.robot_xy.copy(), stop=False, timestamp=time)
+            st.last_goal = goal
+            return st, goal, False
+        st.stop = True
+    else:
+        st.stop_votes = 0
     if decision.reason == "no candidates":
         st.no_candidate_streak += 1
         if st.no_candidate_streak >= params.recovery_spin_after:
@@ -339,7 +368,9 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             st.spin_remaining = params.initial_spin_decisions // 2
     else:
         st.no_candidate_streak = 0
-    return st, NavigationGoal(xy=decision.goal_xy, stop=decision.stop, timestamp=time), False
+    goal = NavigationGoal(xy=decision.goal_xy, stop=st.stop, timestamp=time)
+    st.last_goal = goal
+    return st, goal, False
 
 
 class WaypointSelectorSystem(LeafSystem):
@@ -401,7 +432,8 @@ class WaypointSelectorSystem(LeafSystem):
             goal_kind=st.selector.goal_kind, reason=d.reason if d is not None else "",
             waypoint_changes=st.selector.waypoint_changes, favm_decisions=st.selector.favm_decisions,
             first_target_sighting_step=st.first_target_sighting_step,
-            no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults)))
+            no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults),
+            pose_faults=st.pose_faults))
 
 
 class CommandMux(LeafSystem):
