@@ -44,10 +44,10 @@ def recorded(tmp_path_factory):
 
 def test_scripted_episode_result(recorded):
     _, result = recorded
-    for key in ("scenario", "policy", "outcome", "success", "spl", "dtg_m", "path_length_m", "steps",
+    for key in ("scenario", "variant", "outcome", "success", "spl", "dtg_m", "path_length_m", "steps",
                 "sim_time_s", "wall_time_s", "collisions", "hazard_entries"):
         assert key in result
-    assert result["scenario"] == "cat_behind_sofa"
+    assert result["scenario"] == "cat_behind_sofa" and result["variant"] == "scripted"
     assert result["outcome"] == "success" and result["spl"] > 0.8  # the ground-truth demo path
 
 
