@@ -8,8 +8,13 @@ Exported input ports: rgbd, X_WB, base_velocity. Exported outputs: velocity_comm
 navigator_status, planner_status, map_stats, and (for visualisation / evaluation) the
 internal results value_map, favm, navigator_state, occupancy.
 
-The imagination stage (issue 5) plugs into the value map's candidates and the selector's
-`favm` port; without it the selector runs on m̄ alone ("No Imagination").
+With `use_favm` the imagination stage is added:
+
+    rgbd, X_WB, occupancy ─► OccluderSampler ─► AsyncImagination (world model Φ) ─► imagined_future
+    value_map + imagined_future + G_obs ─► FAVM ─► favm ─► WaypointSelector (m_aff = β m̄ + (1−β) m_FA)
+    AsyncImagination.hold ─► WaypointSelector (wait for fresh future evidence, sim protocol)
+
+Without it the selector runs on m̄ alone ("No Imagination").
 """
 
 import dataclasses
@@ -25,7 +30,10 @@ from systems.mapping import MapperConfig
 from systems.navigator_system import (CommandMux, FavmSystem, FavmSystemParams, NavigatorParams,
                                       ObservationValueMapSystem, WaypointSelectorSystem,
                                       landmark_relevance_by_label)
+from systems.async_imagination import AsyncImagination, AsyncImaginationParams
 from systems.go2_params import Go2Params, load_go2_params
+from systems.occluder_sampler import SamplerParams
+from systems.occluder_sampler_system import OccluderSampler
 from systems.value_map import ValueMapParams
 
 
@@ -38,7 +46,10 @@ class NavigatorConfig:
     mapper: MapperConfig = dataclasses.field(default_factory=MapperConfig)
     planner: LocalPlannerConfig = dataclasses.field(default_factory=LocalPlannerConfig)
     favm: FavmSystemParams = dataclasses.field(default_factory=FavmSystemParams)
-    use_favm: bool = False  # issue 5 turns this on together with the imagination stage
+    use_favm: bool = False  # add the imagination stage (sampler, async world model, FAVM)
+    sampler: SamplerParams = dataclasses.field(default_factory=SamplerParams)
+    imagination: AsyncImaginationParams = dataclasses.field(default_factory=AsyncImaginationParams)
+    world_model: str = "layout"  # layout | oracle | noisy_oracle | none | remote (systems/world_models/registry.py)
     language_prior: str = "minilm"  # "minilm" (the shipped table) | "uniform" (labelled no-prior)
 
 
@@ -47,9 +58,13 @@ def make_task(target: str | None, instruction: str | None) -> NavigationTask:
 
 
 def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: NavigatorConfig,
-                 go2: Go2Params | None = None, segmenter=None, name: str = "navigator"):
-    """Adds the navigator's systems to `builder`; returns a dict of them (not yet connected to a
-    station: use MakeNavigatorDiagram for a self-contained sub-diagram)."""
+                 go2: Go2Params | None = None, segmenter=None, name: str = "navigator", world_model=None,
+                 scenario=None):
+    """Adds the navigator's systems to `builder`; returns a dict of them. Connect the station with
+    ConnectNavigator (or use MakeNavigatorDiagram for a self-contained sub-diagram).
+
+    `world_model`: a WorldModel instance, or None to build `config.world_model` from the registry;
+    `scenario` is needed only by the simulation-only oracle world models (upper bounds)."""
     go2 = go2 or load_go2_params()
     prior = LanguagePrior.load() if config.language_prior == "minilm" else LanguagePrior.uniform()
     landmarks = [h.category_id for h in task.landmark_hints if getattr(h, "category_id", None) is not None]
@@ -71,25 +86,58 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     builder.Connect(sel.GetOutputPort("goal"), planner.GetInputPort("goal"))
     builder.Connect(planner.GetOutputPort("velocity_command"), mux.GetInputPort("planner_command"))
     builder.Connect(sel.GetOutputPort("spin_command"), mux.GetInputPort("spin_command"))
-    systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior)
+    systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior,
+                   rgbd_inputs=[mapper.GetInputPort("rgbd")],
+                   X_WB_inputs=[vm.GetInputPort("X_WB"), planner.GetInputPort("X_WB")],
+                   base_velocity_inputs=[planner.GetInputPort("base_velocity")])
     if config.use_favm:
+        if world_model is None:
+            from systems.world_models.registry import make_world_model
+            world_model = make_world_model(config.world_model, None, scenario)
+        sampler = builder.AddNamedSystem(f"{name}_occluder_sampler", OccluderSampler(
+            dataclasses.replace(config.sampler)))
+        imag = builder.AddNamedSystem(f"{name}_imagination", AsyncImagination(
+            world_model, config.imagination, text_prompt=task.raw or task.target_name))
         favm = builder.AddNamedSystem(f"{name}_favm", FavmSystem(config.favm, task.target_id))
+        builder.Connect(mapper.GetOutputPort("occupancy"), sampler.GetInputPort("occupancy"))
+        builder.Connect(sampler.GetOutputPort("trajectories"), imag.GetInputPort("trajectories"))
+        builder.Connect(mapper.GetOutputPort("gaussians_obs"), imag.GetInputPort("gaussians_obs"))
+        builder.Connect(mapper.GetOutputPort("occupancy"), imag.GetInputPort("occupancy"))
+        builder.Connect(mapper.GetOutputPort("detections"), imag.GetInputPort("detections"))
+        builder.Connect(imag.GetOutputPort("imagined_future"), favm.GetInputPort("imagined_future"))
+        builder.Connect(imag.GetOutputPort("hold"), sel.GetInputPort("hold"))
         builder.Connect(vm.GetOutputPort("value_map"), favm.GetInputPort("value_map"))
         builder.Connect(mapper.GetOutputPort("gaussians_obs"), favm.GetInputPort("gaussians_obs"))
         builder.Connect(favm.GetOutputPort("favm"), sel.GetInputPort("favm"))
-        systems["favm"] = favm
+        systems.update(favm=favm, sampler=sampler, imagination=imag, world_model=world_model)
+        systems["rgbd_inputs"] += [sampler.GetInputPort("rgbd"), imag.GetInputPort("rgbd")]
+        systems["X_WB_inputs"] += [sampler.GetInputPort("X_WB"), imag.GetInputPort("X_WB")]
     return systems
 
 
+def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_velocity, velocity_command=None):
+    """Wires station output ports (or exported inputs' sources) into the navigator's inputs."""
+    for port in nav["rgbd_inputs"]:
+        builder.Connect(rgbd, port)
+    for port in nav["X_WB_inputs"]:
+        builder.Connect(X_WB, port)
+    for port in nav["base_velocity_inputs"]:
+        builder.Connect(base_velocity, port)
+    if velocity_command is not None:
+        builder.Connect(nav["mux"].GetOutputPort("velocity_command"), velocity_command)
+
+
 def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2Params | None = None,
-                         segmenter=None) -> Diagram:
+                         segmenter=None, world_model=None, scenario=None) -> Diagram:
     """A self-contained navigator Diagram with exported ports (same on sim and hardware)."""
     builder = DiagramBuilder()
-    s = AddNavigator(builder, task, config, go2, segmenter, name="nav")
-    builder.ExportInput(s["mapper"].GetInputPort("rgbd"), "rgbd")
-    x_wb = builder.ExportInput(s["value_map"].GetInputPort("X_WB"), "X_WB")
-    builder.ConnectInput(x_wb, s["planner"].GetInputPort("X_WB"))
-    builder.ExportInput(s["planner"].GetInputPort("base_velocity"), "base_velocity")
+    s = AddNavigator(builder, task, config, go2, segmenter, name="nav", world_model=world_model,
+                     scenario=scenario)
+    for port_name, key in (("rgbd", "rgbd_inputs"), ("X_WB", "X_WB_inputs"),
+                           ("base_velocity", "base_velocity_inputs")):
+        index = builder.ExportInput(s[key][0], port_name)
+        for port in s[key][1:]:
+            builder.ConnectInput(index, port)
     builder.ExportOutput(s["mux"].GetOutputPort("velocity_command"), "velocity_command")
     builder.ExportOutput(s["selector"].GetOutputPort("navigator_status"), "navigator_status")
     builder.ExportOutput(s["selector"].GetOutputPort("navigator_state"), "navigator_state")
@@ -101,8 +149,10 @@ def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2
     builder.ExportOutput(s["mapper"].GetOutputPort("detections"), "detections")
     builder.ExportOutput(s["value_map"].GetOutputPort("value_map"), "value_map")
     if "favm" in s:
-        builder.ExportInput(s["favm"].GetInputPort("imagined_future"), "imagined_future")
         builder.ExportOutput(s["favm"].GetOutputPort("favm"), "favm")
+        builder.ExportOutput(s["imagination"].GetOutputPort("imagined_future"), "imagined_future")
+        builder.ExportOutput(s["imagination"].GetOutputPort("imagination_status"), "imagination_status")
+        builder.ExportOutput(s["sampler"].GetOutputPort("trajectories"), "trajectories")
     diagram = builder.Build()
     diagram.set_name("navigator")
     return diagram

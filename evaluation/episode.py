@@ -20,7 +20,7 @@ import numpy as np
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from diagrams.navigator import AddNavigator, NavigatorConfig, make_task
+from diagrams.navigator import AddNavigator, ConnectNavigator, NavigatorConfig, make_task
 from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
 from evaluation.metrics import GroundTruth, episode_metrics
 from scenes.grid import build_nav_grid
@@ -31,8 +31,11 @@ from systems.rgbd_sensor import SensorConfig
 
 STEP_S = 0.5  # one decision step of simulated time
 PATH_SAMPLE_S = 0.1  # executed path sampled at this period for path length
-NAVIGATOR_VARIANTS = ("no_imagination", "frontier", "random")
+# The paper's Table 2 rows (full = N=3, β=0.5) and the baselines.
+IMAGINATION_VARIANTS = ("full", "n1", "n5", "beta02", "beta08", "no_E", "no_S", "no_R")
+NAVIGATOR_VARIANTS = ("no_imagination", "frontier", "random") + IMAGINATION_VARIANTS
 VARIANTS = NAVIGATOR_VARIANTS + ("scripted",)
+WORLD_MODELS = ("layout", "oracle", "noisy_oracle", "none")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -46,13 +49,41 @@ class EpisodeConfig:
     navigator: NavigatorConfig | None = None  # None: the variant's preset
     segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
     faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/fault_injection.py)
+    world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
+    latency: str = "measured"  # "measured" or "fixed:SECONDS" per trajectory (3.0 = the paper's FlashWorld)
+    wait: bool = True  # the robot waits for fresh future evidence (paper's simulation protocol)
 
 
-def navigator_config_for_variant(variant: str, seed: int = 0) -> NavigatorConfig:
+def navigator_config_for_variant(variant: str, seed: int = 0, *, world_model: str = "layout",
+                                 latency: str = "measured", wait: bool = True) -> NavigatorConfig:
+    """The NavigatorConfig of a named variant (one flag each, paper Table 2)."""
     if variant not in NAVIGATOR_VARIANTS:
         raise ValueError(f"unknown navigator variant {variant!r}; known: {', '.join(VARIANTS)}")
-    policy = {"no_imagination": "value_map", "frontier": "frontier", "random": "random"}[variant]
-    return NavigatorConfig(navigator=NavigatorParams(policy=policy, random_seed=seed))
+    policy = {"frontier": "frontier", "random": "random"}.get(variant, "value_map")
+    cfg = NavigatorConfig(navigator=NavigatorParams(policy=policy, random_seed=seed))
+    if variant not in IMAGINATION_VARIANTS:
+        return cfg
+    if world_model not in WORLD_MODELS:
+        raise ValueError(f"unknown world model {world_model!r}; known: {', '.join(WORLD_MODELS)}")
+    imag = dataclasses.replace(cfg.imagination, wait=wait, seed=seed)
+    if latency == "measured":
+        imag = dataclasses.replace(imag, latency="measured")
+    elif latency.startswith("fixed:"):
+        imag = dataclasses.replace(imag, latency="fixed", fixed_latency_per_trajectory_s=float(latency[6:]))
+    else:
+        raise ValueError(f"latency {latency!r}: expected 'measured' or 'fixed:SECONDS'")
+    if variant == "n1":
+        imag = dataclasses.replace(imag, trajectory_selection="n1")
+    elif variant == "n5":
+        imag = dataclasses.replace(imag, trajectory_selection="n5")
+    sel = cfg.navigator.selector
+    if variant == "beta02":
+        sel = dataclasses.replace(sel, beta=0.2)
+    elif variant == "beta08":
+        sel = dataclasses.replace(sel, beta=0.8)
+    favm = dataclasses.replace(cfg.favm, use_S=variant != "no_S", use_E=variant != "no_E", use_R=variant != "no_R")
+    return dataclasses.replace(cfg, use_favm=True, imagination=imag, favm=favm, world_model=world_model,
+                               navigator=dataclasses.replace(cfg.navigator, selector=sel))
 
 
 def _base_result(scenario: Scenario, cfg: EpisodeConfig) -> dict:
@@ -95,7 +126,8 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
         builder.Connect(scripted.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
         out["variant_note"] = "ground-truth scripted demo (not a navigator)"
     else:
-        nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, cfg.seed)
+        nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, cfg.seed, world_model=cfg.world_model,
+                                                                latency=cfg.latency, wait=cfg.wait)
         task = make_task(scenario.target, scenario.instruction)
         segmenter = None
         if cfg.segmenter == "noisy":
@@ -103,7 +135,7 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
             segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
         elif cfg.segmenter != "ground_truth":
             raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
-        nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav")
+        nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav", scenario=scenario)
         rgbd_port, pose_port = station.GetOutputPort("rgbd"), station.GetOutputPort("X_WB")
         if cfg.faults:
             from systems.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault
@@ -114,11 +146,14 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
             builder.Connect(pose_port, pose_inj.GetInputPort("X_WB_in"))
             rgbd_port, pose_port = frame_inj.GetOutputPort("rgbd"), pose_inj.GetOutputPort("X_WB")
             out["injected_faults"] = list(cfg.faults)
-        builder.Connect(rgbd_port, nav["mapper"].GetInputPort("rgbd"))
-        builder.Connect(pose_port, nav["value_map"].GetInputPort("X_WB"))
-        builder.Connect(pose_port, nav["planner"].GetInputPort("X_WB"))
-        builder.Connect(station.GetOutputPort("base_velocity"), nav["planner"].GetInputPort("base_velocity"))
-        builder.Connect(nav["mux"].GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
+        ConnectNavigator(builder, nav, rgbd=rgbd_port, X_WB=pose_port, base_velocity=station.GetOutputPort("base_velocity"),
+                         velocity_command=station.GetInputPort("velocity_command"))
+        if nav_cfg.use_favm:
+            wm = nav["world_model"]
+            out["world_model"] = getattr(wm, "name", cfg.world_model)
+            out["is_oracle"] = bool(getattr(wm, "is_oracle", False))
+            out["latency_model"] = cfg.latency
+            out["wait"] = cfg.wait
         out["segmenter"] = nav["mapper"].describe() if hasattr(nav["mapper"], "describe") else {}
         out["language_prior"] = getattr(nav["prior"], "source", "")
         out["target"] = task.target_name
@@ -211,6 +246,20 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     if status.pose_faults:
         faults["navigator.pose_jump_or_nan"] = int(status.pose_faults)
     out["faults"] = faults
+    if "imagination" in nav:
+        ist = nav["imagination"].GetOutputPort("imagination_status").Eval(nav["imagination"].GetMyContextFromRoot(context))
+        out["triggers"] = ist.triggers
+        out["completed_triggers"] = ist.completed
+        out["trigger_reasons"] = dict(ist.trigger_reasons)
+        out["latency_per_trigger_s"] = float(np.mean(ist.latencies_s)) if ist.latencies_s else 0.0
+        out["wait_time_s"] = ist.wait_time_s
+        t = max(float(out.get("sim_time_s", 0.0)), 1e-9)
+        out["wait_ratio"] = ist.wait_time_s / t
+        out["futures_accepted"] = ist.futures_accepted
+        out["futures_rejected"] = ist.futures_rejected
+        for k, v in ist.faults.items():
+            faults[f"imagination.{k}"] = int(v)
+        out["is_oracle"] = bool(out.get("is_oracle", False) or ist.is_oracle)
     out["planner_safety_stops"] = int(getattr(planner, "safety_stops", 0))
     out["planner_last_status"] = getattr(planner, "status", "")
     out["map_primitives"] = int(getattr(stats, "n_primitives", 0))

@@ -269,6 +269,7 @@ class NavigatorState:
     pose_faults: int = 0
     stop_votes: int = 0
     last_goal: NavigationGoal | None = None
+    hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -301,8 +302,14 @@ def _frontier_choice(vm: ValueMapOutput) -> int:
 
 
 def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput | None, detections,
-                   params: NavigatorParams, time: float) -> tuple[NavigatorState, NavigationGoal, bool]:
-    """One decision. Returns (new state, goal for the planner, spin-in-place flag)."""
+                   params: NavigatorParams, time: float, hold: bool = False) -> tuple[NavigatorState, NavigationGoal, bool]:
+    """One decision. Returns (new state, goal for the planner, spin-in-place flag).
+
+    With `hold` (waiting for fresh future evidence, the paper's simulation protocol) the robot
+    decelerates and waits; the decision is taken once the evidence is in."""
+    if hold and not st.stop:
+        st = dataclasses.replace(st, hold_decisions=st.hold_decisions + 1)
+        return st, NavigationGoal(xy=None, stop=False, timestamp=time), False
     st = dataclasses.replace(st, decision_count=st.decision_count + 1, last_value_map=vm, last_favm=favm)
     if st.decision_count == 1:
         st.spin_remaining = params.initial_spin_decisions
@@ -390,6 +397,7 @@ class WaypointSelectorSystem(LeafSystem):
         self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
         self._favm = self.DeclareAbstractInputPort("favm", AbstractValue.Make(FavmOutput()))
         self._det = self.DeclareAbstractInputPort("detections", AbstractValue.Make([]))
+        self._hold = self.DeclareVectorInputPort("hold", 1)  # optional: 1 = wait for imagination
         self._state = self.DeclareAbstractState(AbstractValue.Make(NavigatorState()))
         self._goal = self.DeclareAbstractState(AbstractValue.Make(NavigationGoal()))
         self._spin = self.DeclareAbstractState(AbstractValue.Make(False))
@@ -411,8 +419,9 @@ class WaypointSelectorSystem(LeafSystem):
         vm = self._vm.Eval(context)
         favm = self._favm.Eval(context) if self._favm.HasValue(context) else None
         det = self._det.Eval(context)
+        hold = self._hold.HasValue(context) and float(self._hold.Eval(context)[0]) > 0.5
         new, goal, spin = navigator_step(st, vm=vm, favm=favm, detections=det, params=self._params,
-                                         time=context.get_time())
+                                         time=context.get_time(), hold=hold)
         if favm is not None and favm.result is None and favm.reason not in ("no valid future", "no candidates", "no future"):
             key = favm.reason.split(":")[0]
             new.favm_faults = dict(new.favm_faults, **{key: new.favm_faults.get(key, 0) + 1})
