@@ -231,7 +231,10 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     planner = nav["planner"].GetOutputPort("planner_status").Eval(nav["planner"].GetMyContextFromRoot(context))
     stats = nav["mapper"].GetOutputPort("map_stats").Eval(nav["mapper"].GetMyContextFromRoot(context))
     out["decisions"] = status.decisions
-    out["first_target_sighting_step"] = status.first_target_sighting_step
+    # Episode step (0.5 s) at which the target was first verified (-1 = never); decisions spent
+    # waiting for imagination count, as they take time.
+    t_seen = status.first_target_sighting_time
+    out["first_target_sighting_step"] = int(round(t_seen / STEP_S)) if t_seen >= 0 else -1
     out["waypoint_change_rate"] = (status.waypoint_changes / status.favm_decisions) if status.favm_decisions else 0.0
     out["no_candidate_decisions"] = status.no_candidate_decisions
     faults = {}
@@ -272,6 +275,9 @@ def summary_line(r: dict) -> str:
             f"dtg={f(r['dtg_m'], '{:.2f}')}m path={f(r['path_length_m'], '{:.2f}')}m steps={r['steps']} "
             f"sim={f(r['sim_time_s'], '{:.1f}')}s wall={f(r['wall_time_s'], '{:.1f}')}s "
             f"collisions={r['collisions']} hazards={r['hazard_entries']}")
+    if r.get("triggers"):
+        line += (f" triggers={r['triggers']} lat/trig={f(r.get('latency_per_trigger_s'), '{:.2f}')}s "
+                 f"wait={f(100 * r.get('wait_ratio', 0.0), '{:.1f}')}% wp_change={f(100 * r.get('waypoint_change_rate', 0.0), '{:.0f}')}%")
     if r.get("faults"):
         line += f" faults={r['faults']}"
     return line + (f" message={r['message']!r}" if r.get("message") else "")

@@ -5,8 +5,10 @@
         --record out/episode.html --out out/result.json
 
 ``--scenario`` takes a scenario file or FAMILY:SEED (procedural, scenes.generator.generate).
-``--variant`` picks the navigator: ``no_imagination`` (the paper's observation-based value map,
-"No Imagination" row), ``frontier`` (nearest-frontier baseline), ``random`` (sanity floor), or
+``--variant`` picks the navigator: ``full`` (Schrödinger's Navigator, N = 3, β = 0.5), the
+ablations ``n1 n5 beta02 beta08 no_E no_S no_R``, ``no_imagination`` (the paper's
+observation-based value map alone), ``frontier`` (nearest-frontier baseline), ``random`` (sanity
+floor), or
 ``scripted``: a GROUND-TRUTH DEMO, not a navigator, that follows the shortest path on the
 ground-truth grid and issues STOP once inside the success region (``--policy scripted`` is the
 same). One step is 0.5 s of simulated time; the episode ends on STOP, on a hazard or after
@@ -29,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.meshcat_viz import MakeLocalMeshcat
-from evaluation.episode import VARIANTS, EpisodeConfig, run_episode, summary_line
+from evaluation.episode import VARIANTS, WORLD_MODELS, EpisodeConfig, run_episode, summary_line
 from scenes.scenario import Scenario, ScenarioError, load_scenario
 
 STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
@@ -111,6 +113,14 @@ def main(argv=None) -> int:
     ap.add_argument("--segmenter", default="ground_truth", choices=["ground_truth", "noisy"],
                     help="label source: the sensor's ground-truth labels, or them with a noise model")
     ap.add_argument("--seed", type=int, default=0, help="seed of the random policy / noise models")
+    ap.add_argument("--world-model", default="layout", choices=list(WORLD_MODELS),
+                    help="imagination backend for the imagination variants (oracle = simulation upper bound)")
+    ap.add_argument("--latency", default="measured",
+                    help="imagination latency in sim time: measured | fixed:SECONDS per trajectory")
+    ap.add_argument("--wait", dest="wait", action="store_true", default=True,
+                    help="wait for fresh future evidence (paper's simulation protocol; default)")
+    ap.add_argument("--no-wait", dest="wait", action="store_false",
+                    help="keep executing the previous waypoint while imagining (real-robot protocol)")
     ap.add_argument("--meshcat", action="store_true", help="serve Meshcat on localhost, print URL")
     ap.add_argument("--record", metavar="OUT.html", help="write a self-contained Meshcat replay")
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
@@ -143,7 +153,8 @@ def main(argv=None) -> int:
             print(f"Meshcat: {meshcat.web_url()}", flush=True)
         variant = "scripted" if args.policy == "scripted" else args.variant
         cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
-                            height=resolution[1], seed=args.seed, segmenter=args.segmenter)
+                            height=resolution[1], seed=args.seed, segmenter=args.segmenter,
+                            world_model=args.world_model, latency=args.latency, wait=args.wait)
         result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)

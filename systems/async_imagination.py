@@ -52,12 +52,12 @@ class AsyncImaginationParams:
     wait: bool = True  # hold the robot while a job is in flight (sim protocol); False = keep executing
     update_period: float = 0.5  # s, the trigger clock (one decision)
     trigger_on_occluder: bool = True
-    new_occluder_distance: float = 1.0  # m, an occluder this far from the last one counts as new
+    new_occluder_distance: float = 1.5  # m, an occluder this far from every imagined one counts as new
     trigger_on_low_progress: bool = True
     progress_window_s: float = 10.0  # s
     low_progress_cells: int = 400  # explored cells gained within the window below this = low progress
     refresh_interval_s: float = 30.0  # s, trigger anyway after this long
-    min_interval_s: float = 5.0  # s between triggers
+    min_interval_s: float = 10.0  # s from the end of one job to the next trigger
     deadline_s: float = 20.0  # s, threaded: a job older than this is abandoned
     trajectory_selection: str = "all"  # all (the sampler's L, R, U) | n1 (single) | n5 (dense: + wider L/R)
     n5_extra_radius: float = 0.75  # m, n5: the two extra orbits are this much wider than d_c
@@ -97,7 +97,8 @@ class _State:
     job: _Job | None = None
     latest: ImaginedFuture = dataclasses.field(default_factory=ImaginedFuture)
     last_trigger_time: float = -math.inf
-    last_occluder_xy: np.ndarray | None = None
+    last_done_time: float = -math.inf  # sim time the last job finished (published or abandoned)
+    occluders_xy: tuple = ()  # centres of the occluders imagined so far (bounded)
     explored_history: tuple = ()  # ((time, explored cells), ...)
     detections_seen: int = 0
 
@@ -148,7 +149,7 @@ def _explored_cells(occ: OccupancyMap) -> int:
 def trigger_reason(st: _State, *, now: float, sampler: SamplerResult, explored: int, detections: int,
                    params: AsyncImaginationParams) -> str:
     """Why to trigger now ("" = don't)."""
-    if st.job is not None or now - st.last_trigger_time < params.min_interval_s:
+    if st.job is not None or now - max(st.last_trigger_time, st.last_done_time) < params.min_interval_s:
         return ""
     occl = sampler.occluder if sampler is not None else None
     has_traj = sampler is not None and any(t.valid for t in sampler.trajectories)
@@ -156,7 +157,7 @@ def trigger_reason(st: _State, *, now: float, sampler: SamplerResult, explored: 
         return ""  # nothing to imagine along (the paper: fall back to the observation map)
     if params.trigger_on_occluder and occl is not None:
         c = np.asarray(occl.center, float)
-        if st.last_occluder_xy is None or np.linalg.norm(c - st.last_occluder_xy) > params.new_occluder_distance:
+        if all(np.linalg.norm(c - np.asarray(o)) > params.new_occluder_distance for o in st.occluders_xy):
             return "occluder"
     if params.trigger_on_low_progress and st.explored_history:
         past = [e for t, e in st.explored_history if now - t >= params.progress_window_s]
@@ -194,7 +195,7 @@ def _publish(st: _State, result, job: _Job, now: float) -> _State:
     elif result is not None:
         status = dataclasses.replace(status, faults=_bump(status.faults, "no_accepted_future"),
                                      last_reason=result.reason)
-    return dataclasses.replace(st, status=status, job=None, latest=latest)
+    return dataclasses.replace(st, status=status, job=None, latest=latest, last_done_time=now)
 
 
 class AsyncImagination(LeafSystem):
@@ -274,7 +275,7 @@ class AsyncImagination(LeafSystem):
                     st = _publish(st, res, job, now)
                 elif now - job.started > p.deadline_s or time.perf_counter() - job.wall_start > p.deadline_s:
                     fut.cancel()
-                    st = dataclasses.replace(st, job=None, status=dataclasses.replace(
+                    st = dataclasses.replace(st, job=None, last_done_time=now, status=dataclasses.replace(
                         st.status, faults=_bump(st.status.faults, "deadline_abandoned")))
         # 2) Maybe trigger.
         sampler = self._traj.Eval(context)
@@ -285,19 +286,31 @@ class AsyncImagination(LeafSystem):
             seed = int(p.seed * 100_003 + st.status.triggers)
             status = dataclasses.replace(st.status, triggers=st.status.triggers + 1,
                                          trigger_reasons=_bump(st.status.trigger_reasons, reason))
-            occ_xy = np.asarray(sampler.occluder.center, float) if sampler.occluder is not None else None
-            st = dataclasses.replace(st, status=status, last_trigger_time=now, last_occluder_xy=occ_xy,
+            seen = st.occluders_xy
+            if sampler.occluder is not None:
+                seen = (seen + (tuple(float(v) for v in sampler.occluder.center),))[-16:]
+            st = dataclasses.replace(st, status=status, last_trigger_time=now, occluders_xy=seen,
                                      detections_seen=len(det))
             g_obs = self._g_obs.Eval(context)
             if p.mode == "sim_time":
+                # The job runs to completion now (reproducible); a worker thread with a wall-clock
+                # deadline guards against a backend that hangs (abandoned and counted).
                 w0 = time.perf_counter()
+                ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
                 try:
-                    res = self._run_job(frame, trajs, g_obs, seed)
+                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed).result(timeout=p.deadline_s)
+                except concurrent.futures.TimeoutError:
+                    res = None
+                    st = dataclasses.replace(st, status=dataclasses.replace(
+                        st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
+                        last_reason=f"backend exceeded its {p.deadline_s:.1f} s deadline"))
                 except Exception as e:  # noqa: BLE001 - imagine_futures should not raise; count if it does
                     res = None
                     st = dataclasses.replace(st, status=dataclasses.replace(
                         st.status, faults=_bump(st.status.faults, "pipeline_exception"),
                         last_reason=f"{type(e).__name__}: {e}"))
+                finally:
+                    ex.shutdown(wait=False)
                 wall = time.perf_counter() - w0
                 latency = wall if p.latency == "measured" else p.fixed_latency_per_trajectory_s * len(trajs)
                 job = _Job(started=now, available_at=now + latency, result=res, trajectories=trajs)

@@ -270,6 +270,7 @@ class NavigatorState:
     stop_votes: int = 0
     last_goal: NavigationGoal | None = None
     hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
+    first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -282,6 +283,7 @@ class NavigatorStatus:
     waypoint_changes: int = 0
     favm_decisions: int = 0
     first_target_sighting_step: int = -1
+    first_target_sighting_time: float = -1.0
     no_candidate_decisions: int = 0
     favm_faults: dict = dataclasses.field(default_factory=dict)
     pose_faults: int = 0
@@ -316,6 +318,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     targets = verified_target_points(detections)
     if targets is not None and st.first_target_sighting_step < 0:
         st.first_target_sighting_step = st.decision_count
+        st.first_target_sighting_time = time
     if st.stop:
         return st, NavigationGoal(xy=None, stop=True, timestamp=time), False
     # Localisation sanity: a jump or a non-finite pose skips the decision (goal held).
@@ -441,6 +444,7 @@ class WaypointSelectorSystem(LeafSystem):
             goal_kind=st.selector.goal_kind, reason=d.reason if d is not None else "",
             waypoint_changes=st.selector.waypoint_changes, favm_decisions=st.selector.favm_decisions,
             first_target_sighting_step=st.first_target_sighting_step,
+            first_target_sighting_time=st.first_target_sighting_time,
             no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults),
             pose_faults=st.pose_faults))
 
