@@ -33,7 +33,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
-from systems.gaussians import Gaussians
+from systems.gaussians import SOURCE_IMG, Gaussians, select_gaussians
 from systems.imagination import ImaginationConfig, imagine_futures
 from systems.navigator_system import ImaginedFuture
 from systems.occluder_sampler import CameraTrajectory, SamplerResult, look_at_poses
@@ -186,7 +186,11 @@ def _publish(st: _State, result, job: _Job, now: float) -> _State:
             status = dataclasses.replace(status, faults=_bump(status.faults, "rejected_future"))
     latest = st.latest
     if result is not None and acc > 0 and len(result.g_img):
-        g = result.g_img
+        # The imagined part of G_fuse = Merge(G_obs ∪ G_img): imagined voxels that coincide with
+        # observed ones were absorbed by the merge, so the FAVM (G_obs ∪ this) sees G_fuse and
+        # does not count them twice.
+        g = result.g_fuse
+        g = select_gaussians(g, np.asarray(g.source) == SOURCE_IMG) if len(g) else result.g_img
         if np.all(np.isfinite(g.means)):
             latest = ImaginedFuture(gaussians=g, created_time=now, trajectories=job.trajectories,
                                     is_oracle=bool(result.is_oracle), backend=result.backend)
