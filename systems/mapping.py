@@ -803,8 +803,8 @@ def update_occupancy(grid: GridState, obs: FrameObservation, config: MapperConfi
                   pixels that are both floor and closer than fill_max_gap (seen floor between
                   samples);
       carve     - the ground projection of the view: per strided image column, from the camera
-                  up to min(first obstacle, farthest return), as a triangle fan, so space the
-                  rays crossed counts as free;
+                  up to min(first obstacle, farthest floor return), as a triangle fan, so space
+                  the rays crossed counts as free (never beyond the seen floor: a pit's cells);
       negative  - where a ray crossed the floor plane and returned from well below it (a hole),
                   joined between neighbours like floor;
       no-return - where a ray with no return (0 / +inf) would have hit the floor plane within
@@ -839,7 +839,10 @@ def update_occupancy(grid: GridState, obs: FrameObservation, config: MapperConfi
     # Carving extent per image column.
     rng = np.hypot(gxy[..., 0] - cam[0], gxy[..., 1] - cam[1])
     r_obs = np.where(is_o, rng, np.inf).min(0)
-    r_far = np.where(is_f | is_o | is_p, rng, 0.0).max(0)
+    # Carve only as far as the floor itself was seen in the column: carving up to a farther
+    # return (a wall beyond a pit) would mark the pit's cells FREE, since its rays cross the
+    # floor plane and go on down without a return within range.
+    r_far = np.where(is_f, rng, 0.0).max(0)
     r_free = np.minimum(r_obs - 0.5 * res, r_far)
     # Each column's wedge is bounded by the directions half-way to its neighbours.
     cd = obs.column_dir
