@@ -245,6 +245,10 @@ class NavigatorParams:
     initial_spin_decisions: int = 14  # decisions spent turning in place at the start (look around)
     spin_rate: float = 0.9  # rad/s of the look-around turn (≤ the Go2's |ωz| limit)
     recovery_spin_after: int = 4  # consecutive decisions without candidates before turning in place
+    # m: candidates this close to an exploration waypoint already reached are not chosen again (a
+    # frontier that does not clear when reached, e.g. under furniture, must not trap the robot)
+    reached_exclusion_radius: float = 0.75
+    max_reached_goals: int = 64
     # A base displacement between two decisions larger than this is a localisation fault (the Go2
     # moves ≤ 0.25 m per 0.5 s step): the decision is skipped (goal held, no STOP) and counted.
     pose_jump_threshold: float = 1.0  # m
@@ -270,6 +274,7 @@ class NavigatorState:
     stop_votes: int = 0
     last_goal: NavigationGoal | None = None
     hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
+    reached_goals: tuple = ()  # exploration waypoints reached so far (bounded); not chosen again
     first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
 
 
@@ -294,10 +299,11 @@ def verified_target_points(detections) -> np.ndarray | None:
     return np.concatenate(pts) if pts else None
 
 
-def _frontier_choice(vm: ValueMapOutput) -> int:
+def _frontier_choice(vm: ValueMapOutput, excluded: np.ndarray | None = None) -> int:
     """Yamauchi: the nearest frontier (straight-line distance among reachable frontier candidates)."""
     c = vm.value_map.candidates
-    idx = np.flatnonzero(c.is_frontier)
+    ok = c.is_frontier if excluded is None else (c.is_frontier & ~excluded)
+    idx = np.flatnonzero(ok)
     if len(idx) == 0:
         return -1
     return int(idx[np.argmin(c.distance[idx])])
@@ -341,14 +347,26 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     cand = vm.value_map.candidates
     m_bar = vm.value_map.m_bar
     m_fa = None
+    # Remember exploration waypoints once reached; they are excluded from later choices.
+    prev = st.selector
+    if prev.goal_kind == "explore" and prev.goal_xy is not None and \
+            np.linalg.norm(prev.goal_xy - vm.robot_xy) <= params.selector.reach_radius:
+        st.reached_goals = (st.reached_goals + (tuple(float(v) for v in prev.goal_xy),))[-params.max_reached_goals:]
+    excluded = np.zeros(len(cand.xy), bool)
+    if st.reached_goals and len(cand.xy):
+        rg = np.asarray(st.reached_goals, float)
+        d = np.sqrt(((cand.xy[:, None, :] - rg[None, :, :]) ** 2).sum(-1)).min(1)
+        excluded = d <= params.reached_exclusion_radius
+        if excluded.all():
+            excluded[:] = False  # nothing left: allow revisits rather than stand still
     if favm is not None and favm.result is not None and params.policy == "value_map":
         m_fa = favm.result.terms.m_fa
     if params.policy == "frontier" and len(cand.xy):
-        j = _frontier_choice(vm)
+        j = _frontier_choice(vm, excluded)
         m_bar = np.zeros(len(cand.xy))
         if j >= 0:
             m_bar[j] = 1.0
-    elif params.policy == "random" and len(cand.xy):
+    if params.policy == "random" and len(cand.xy):
         rng = np.random.default_rng([params.random_seed, st.decision_count])
         if st.random_goal is None or st.random_goal_age >= params.random_hold_decisions or \
                 np.linalg.norm(st.random_goal - vm.robot_xy) < params.selector.reach_radius:
@@ -356,6 +374,11 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             st.random_goal_age = 0
         st.random_goal_age += 1
         m_bar = -np.linalg.norm(cand.xy - st.random_goal, axis=1)
+        excluded[:] = False  # the random floor does not remember where it has been
+    if excluded.any():
+        m_bar = np.where(excluded, -1.0, m_bar)
+        if m_fa is not None:
+            m_fa = np.where(excluded, -1.0, m_fa)
     sel_state, decision = select_waypoint(st.selector, candidates_xy=cand.xy, m_bar=m_bar, m_fa=m_fa,
                                           robot_xy=vm.robot_xy, target_points_xy=targets, reachable=vm.reachable,
                                           occ=vm.occupancy, params=params.selector)

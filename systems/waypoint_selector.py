@@ -24,8 +24,12 @@ class SelectorParams:
     beta: float = 0.5  # β: observation/future balance (paper Table 4)
     hysteresis: float = 0.10  # keep the current waypoint unless another beats it by this margin
     reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
-    stop_distance: float = 0.8  # m, STOP when the base is this close (horizontal) to target points
-    target_goal_radius: float = 0.8  # m, target goal: a reachable point this close to the target
+    # m, STOP when the base is this close (horizontal) to observed target points. Those lie on the
+    # target's surface, so this is within success_distance (1.0 m of the footprint) with margin.
+    stop_distance: float = 0.9
+    # m, target goal: a reachable point this close to the target (with the planner's 0.2 m goal
+    # tolerance the base then ends within stop_distance)
+    target_goal_radius: float = 0.6
     target_approach_radius: float = 3.0  # m, else the reachable point nearest to the target within this
     match_radius: float = 0.5  # m, previous goal ↔ candidate association for hysteresis
 
