@@ -44,6 +44,7 @@ class EpisodeConfig:
     max_steps: int | None = None  # None: the scenario's max_steps
     width: int = 320  # camera resolution of the episode
     height: int = 240
+    color_scale: float = 1.0  # colour/label render scale (systems/rgbd_sensor.SensorConfig.color_scale)
     seed: int = 0  # seeds the random policy, sensor noise and stochastic world models
     station: StationConfig | None = None  # None: defaults with the resolution above
     navigator: NavigatorConfig | None = None  # None: the variant's preset
@@ -110,7 +111,8 @@ def run_episode(scenario: Scenario, cfg: EpisodeConfig | None = None, *, meshcat
 def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
     go2 = load_go2_params()
     gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=go2.planning_radius))
-    station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height))
+    station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height,
+                                                                   color_scale=cfg.color_scale))
     if record and meshcat is None:
         from diagrams.meshcat_viz import MakeLocalMeshcat
         meshcat = MakeLocalMeshcat()

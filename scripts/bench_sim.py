@@ -127,7 +127,7 @@ def _time_drive(sc, gt, config, sim_seconds, warmup_s=0.5):
 
 def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
                      resolutions=((320, 240), (640, 480)), scenario: Scenario | None = None,
-                     include_plant_only: bool = True) -> list[dict]:
+                     include_plant_only: bool = True, color_scales=(1.0, 0.5)) -> list[dict]:
     """Runs the benchmarks (see the module docstring); returns one row per measurement."""
     sc = apartment_scenario() if scenario is None else scenario
     params = load_go2_params()
@@ -147,8 +147,9 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
     rows.append(dict(name="sim_build", median_s=med, p90_s=p90, target_s=2.0,
                      notes="scenario -> station Diagram + Context", **base))
 
-    for (w, h) in resolutions:
-        config = StationConfig(sensor=SensorConfig(width=w, height=h))
+    for (w, h), cs in [(r, c) for r in resolutions for c in color_scales]:
+        config = StationConfig(sensor=SensorConfig(width=w, height=h, color_scale=cs))
+        tag = f"{w}x{h}" + ("" if cs == 1.0 else f"_color{cs:g}")
         # One camera frame: force a render by moving the base between samples.
         station = MakeNavigationStation(sc, config=config)
         context = station.CreateDefaultContext()
@@ -173,7 +174,7 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
                 renders.append(time.perf_counter() - t)
                 render_cpu.append(time.process_time() - c)
         med, p90 = _stats(renders)
-        rows.append(dict(name=f"render_{w}x{h}", median_s=med, p90_s=p90, resolution=f"{w}x{h}",
+        rows.append(dict(name=f"render_{tag}", median_s=med, p90_s=p90, resolution=f"{w}x{h}",
                          cpu_median_s=float(np.median(render_cpu)),
                          notes="colour + depth + label renders and packing of one frame", **base))
 
@@ -184,11 +185,11 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
             cpus.append(cpu)
         med, p90 = _stats(walls)
         target_rtf = 10.0 if w * h <= 320 * 240 else 4.0
-        rows.append(dict(name=f"sim_{w}x{h}", median_s=med, p90_s=p90, target_s=1.0 / target_rtf,
+        rows.append(dict(name=f"sim_{tag}", median_s=med, p90_s=p90, target_s=1.0 / target_rtf,
                          notes="wall s per simulated s (RTF = 1/median)", rtf_median=1.0 / med,
                          rtf_p10=1.0 / p90, cpu_rtf_median=1.0 / float(np.median(cpus)),
                          sim_seconds=sim_seconds, sensor_hz=config.sensor.rate_hz,
-                         resolution=f"{w}x{h}", **base))
+                         resolution=f"{w}x{h}", color_scale=cs, **base))
 
     if include_plant_only:
         # The same drive with a camera that never renders after the first frame.

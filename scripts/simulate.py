@@ -126,6 +126,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
     ap.add_argument("--resolution", default="320x240", help="camera WxH (default 320x240)")
+    ap.add_argument("--color-scale", type=float, default=1.0,
+                    help="render colour/labels at this fraction of the resolution (0.5: ~2x faster sim)")
     ap.add_argument("--realtime", type=float, default=0.0,
                     help="target real-time rate when watching live (0 = as fast as possible)")
     wall0 = time.perf_counter()
@@ -154,7 +156,8 @@ def main(argv=None) -> int:
         variant = "scripted" if args.policy == "scripted" else args.variant
         cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
-                            world_model=args.world_model, latency=args.latency, wait=args.wait)
+                            world_model=args.world_model, latency=args.latency, wait=args.wait,
+                            color_scale=args.color_scale)
         result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)

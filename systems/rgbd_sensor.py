@@ -74,6 +74,11 @@ class SensorConfig:
     headlight_intensity: float = 0.5  # directional light along the camera's view direction
     ceiling_light_intensity: float = 0.8  # directional light from above (world frame), lights floors
     depth_noise: DepthNoiseConfig = dataclasses.field(default_factory=DepthNoiseConfig)
+    # Colour and label images are rendered at this fraction of the depth resolution and
+    # upsampled (nearest) to it. 1.0 = all full resolution (default). VTK's colour pass is the
+    # simulation's bottleneck (3-4x the depth pass); 0.5 quarters its cost at the price of
+    # label edges one low-resolution pixel wide (BUILD_NOTES.md, "Rendering speed").
+    color_scale: float = 1.0
 
 
 # ------------------------------------------------------------------------------------------
@@ -127,8 +132,13 @@ def pack_frame(rgba: np.ndarray, depth: np.ndarray, labels: np.ndarray, *, K: np
     """Raw renderer images -> a clean RgbdFrame (copies; never aliases the renderer's buffers)."""
     d = clean_depth(depth, depth_min, depth_max)
     d = add_depth_noise(d, noise, frame_index, depth_min, depth_max)
-    frame = RgbdFrame(rgb=rgba_to_rgb(rgba),
-                      depth=d, labels=clean_labels(labels), K=np.array(K, float),
+    rgb, lab = rgba_to_rgb(rgba), clean_labels(labels)
+    if rgb.shape[:2] != d.shape:  # colour / labels rendered at a reduced resolution
+        size = (d.shape[1], d.shape[0])
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_NEAREST)
+        lab = cv2.resize(lab, size, interpolation=cv2.INTER_NEAREST)
+    frame = RgbdFrame(rgb=rgb,
+                      depth=d, labels=lab, K=np.array(K, float),
                       X_WC=np.array(X_WC, float), timestamp=float(timestamp), source=source)
     for a in (frame.rgb, frame.depth, frame.labels, frame.K, frame.X_WC):
         a.flags.writeable = False
@@ -173,7 +183,8 @@ class RgbdFramePacker(LeafSystem):
     """
 
     def __init__(self, *, K: np.ndarray, rate_hz: float, depth_min: float, depth_max: float,
-                 noise: DepthNoiseConfig | None = None, width: int = 640, height: int = 480):
+                 noise: DepthNoiseConfig | None = None, width: int = 640, height: int = 480,
+                 color_width: int | None = None, color_height: int | None = None):
         super().__init__()
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0 (got {rate_hz})")
@@ -181,11 +192,11 @@ class RgbdFramePacker(LeafSystem):
         self._range = (float(depth_min), float(depth_max))
         self._noise = DepthNoiseConfig() if noise is None else noise
         self._color = self.DeclareAbstractInputPort(
-            "color_image", AbstractValue.Make(Image[PixelType.kRgba8U](width, height)))
+            "color_image", AbstractValue.Make(Image[PixelType.kRgba8U](color_width or width, color_height or height)))
         self._depth = self.DeclareAbstractInputPort(
             "depth_image_32f", AbstractValue.Make(Image[PixelType.kDepth32F](width, height)))
         self._label = self.DeclareAbstractInputPort(
-            "label_image", AbstractValue.Make(Image[PixelType.kLabel16I](width, height)))
+            "label_image", AbstractValue.Make(Image[PixelType.kLabel16I](color_width or width, color_height or height)))
         self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
         self._frame_state = self.DeclareAbstractState(AbstractValue.Make(_FrameHolder(RgbdFrame())))
         self._count_state = self.DeclareDiscreteState(1)
@@ -219,14 +230,26 @@ class SensorHandles:
     K: np.ndarray  # project intrinsics (principal point W/2, H/2)
 
 
+def color_size(config: SensorConfig) -> tuple[int, int]:
+    """(width, height) of the colour / label render."""
+    s = float(config.color_scale)
+    if not 0 < s <= 1:
+        raise ValueError(f"color_scale must be in (0, 1] (got {s})")
+    return max(1, int(round(config.width * s))), max(1, int(round(config.height * s)))
+
+
 def camera_models(params: Go2Params, config: SensorConfig) -> tuple[ColorRenderCamera, DepthRenderCamera]:
     """Drake colour and depth camera models of the head camera at the configured resolution."""
     w, h = int(config.width), int(config.height)
     K = params.camera.intrinsics(w, h)
     info = CameraInfo(width=w, height=h, focal_x=K[0, 0], focal_y=K[1, 1],
                       center_x=K[0, 2], center_y=K[1, 2])
+    cw, ch = color_size(config)
+    Kc = params.camera.intrinsics(cw, ch)
+    color_info = CameraInfo(width=cw, height=ch, focal_x=Kc[0, 0], focal_y=Kc[1, 1],
+                            center_x=Kc[0, 2], center_y=Kc[1, 2])
     dmin, dmax = params.camera.depth_min, params.camera.depth_max
-    color_core = RenderCameraCore(config.renderer_name, info,
+    color_core = RenderCameraCore(config.renderer_name, color_info,
                                   ClippingRange(config.color_near, config.color_far), RigidTransform())
     depth_core = RenderCameraCore(config.renderer_name, info,
                                   ClippingRange(min(0.5 * dmin, config.color_near), 1.1 * dmax),
@@ -259,7 +282,8 @@ def AddRgbdSensor(builder: DiagramBuilder, scene_graph: SceneGraph, plant: Multi
     packer = builder.AddNamedSystem("rgbd_packer", RgbdFramePacker(
         K=K, rate_hz=config.rate_hz, depth_min=params.camera.depth_min,
         depth_max=params.camera.depth_max, noise=config.depth_noise,
-        width=config.width, height=config.height))
+        width=config.width, height=config.height, color_width=color_size(config)[0],
+        color_height=color_size(config)[1]))
     builder.Connect(sensor.color_image_output_port(), packer.GetInputPort("color_image"))
     builder.Connect(sensor.depth_image_32F_output_port(), packer.GetInputPort("depth_image_32f"))
     builder.Connect(sensor.label_image_output_port(), packer.GetInputPort("label_image"))

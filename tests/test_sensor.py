@@ -3,6 +3,7 @@
 import math
 import textwrap
 
+from pathlib import Path
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -147,3 +148,21 @@ def test_depth_noise_is_reproducible_and_off_by_default():
     valid = a[:, 4:] > 0
     assert 0.9 < valid.mean() < 0.99  # ~5 % dropout
     assert np.std(a[:, 4:][valid] - 3.0) == pytest.approx(0.005 * 9.0, rel=0.15)
+
+
+def test_reduced_colour_resolution_is_upsampled_to_the_depth_grid():
+    from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
+    from pydrake.systems.analysis import Simulator
+    from scenes.scenario import load_scenario
+    from systems.rgbd_sensor import SensorConfig
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml")
+    dut = MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=160, height=120, color_scale=0.5)))
+    ctx = dut.CreateDefaultContext()
+    SetStartPose(dut, ctx, sc)
+    Simulator(dut, ctx).Initialize()
+    f = dut.GetOutputPort("rgbd").Eval(ctx)
+    assert f.rgb.shape == (120, 160, 3) and f.labels.shape == (120, 160) and f.depth.shape == (120, 160)
+    # Labels still name what depth sees: where the depth is valid and labelled, it is a real category.
+    assert set(np.unique(f.labels)) <= {0, 3, 6, 7, 9, 30, 31, 40, 41}
+    assert (f.labels == 31).mean() > 0.1  # the floor
