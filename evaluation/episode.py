@@ -35,7 +35,7 @@ PATH_SAMPLE_S = 0.1  # executed path sampled at this period for path length
 IMAGINATION_VARIANTS = ("full", "n1", "n5", "beta02", "beta08", "no_E", "no_S", "no_R")
 NAVIGATOR_VARIANTS = ("no_imagination", "frontier", "random") + IMAGINATION_VARIANTS
 VARIANTS = NAVIGATOR_VARIANTS + ("scripted",)
-WORLD_MODELS = ("layout", "oracle", "noisy_oracle", "none")
+WORLD_MODELS = ("layout", "oracle", "noisy_oracle", "none", "remote")
 
 
 @dataclasses.dataclass(kw_only=True)

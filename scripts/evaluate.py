@@ -53,7 +53,8 @@ def build_specs(args) -> list[EpisodeSpec]:
             for wm in wms:
                 specs.append(EpisodeSpec(suite=suite, episode_id=eid, scenario=scen, variant=v, world_model=wm,
                                          max_steps=args.max_steps, width=args.width, height=args.height,
-                                         seed=args.seed))
+                                         seed=args.seed, extra=(("color_scale", args.color_scale),
+                                                                ("latency", args.latency))))
     return specs
 
 
@@ -71,6 +72,8 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--color-scale", type=float, default=1.0, help="colour/label render scale (0.5 ~2x faster)")
+    ap.add_argument("--latency", default="measured", help="measured | fixed:SECONDS (imagination variants)")
     args = ap.parse_args(argv)
     specs = build_specs(args)
     out = Path(args.out)

@@ -23,5 +23,5 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 # torch is pinned to 2.13.0 in pyproject.toml: the CPU wheel lies on disk here (BUILD_NOTES.md).
-.venv/bin/python -m pip install -q -e '.[test]'
+.venv/bin/python -m pip install -q -e '.[test,remote]'
 .venv/bin/python -c 'import importlib.metadata as m; print("setup: ok: drake", m.version("drake"), "torch", m.version("torch"), "open3d", m.version("open3d"))'

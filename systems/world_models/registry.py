@@ -15,13 +15,16 @@ from pydrake.common.yaml import yaml_load_typed
 
 from systems.world_models.base import NoImagination
 
-WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none")
+WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none", "remote")
 ORACLE_NAMES = ("oracle", "noisy_oracle")
 
 
 def config_type(name: str):
     """The config dataclass of a backend (None for "none"; the layout module's own for "layout")."""
     name = _canonical(name)
+    if name == "remote":
+        from systems.world_models.remote import RemoteConfig
+        return RemoteConfig
     if name == "oracle":
         from systems.world_models.oracle import OracleConfig
         return OracleConfig
@@ -65,6 +68,9 @@ def make_world_model(name: str, config=None, scenario=None):
     if key == "none":
         return NoImagination()
     config = _load_config(key, config)
+    if key == "remote":  # a client of scripts/serve_world_model.py (FlashWorld's request format)
+        from systems.world_models.remote import RemoteConfig, RemoteWorldModel
+        return RemoteWorldModel(config if config is not None else RemoteConfig())
     if key == "layout":
         try:
             from systems.world_models.layout import LayoutWorldModel
