@@ -27,14 +27,20 @@ sys.path.insert(0, str(ROOT / "scripts"))
 import numpy as np  # noqa: E402
 
 
-def timeit(fn, repeat: int = 20, warmup: int = 2):
+LAST_CPU = {}  # name -> CPU-time median of the last timeit call (robust on a loaded machine)
+
+
+def timeit(fn, repeat: int = 20, warmup: int = 2, key: str = ""):
+    """(wall median, wall p90); the CPU-time median is kept in LAST_CPU[key]."""
     for _ in range(warmup):
         fn()
-    ts = []
+    ts, cs = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    LAST_CPU[key] = float(np.median(cs))
     return float(np.median(ts)), float(np.percentile(ts, 90))
 
 
@@ -75,12 +81,12 @@ def bench_value_map(repeat: int = 20) -> list[dict]:
         make_candidates(occ, r, robot, frontier_xy, params)
 
     rows = []
-    med, p90 = timeit(full, repeat)
+    med, p90 = timeit(full, repeat, key="vm")
     rows.append(dict(name=f"value map + selection ({len(cand.xy)} candidates, 1500 landmark cells)",
-                     median_s=med, p90_s=p90, target_s=0.010))
-    med, p90 = timeit(masks, repeat)
+                     median_s=med, p90_s=p90, target_s=0.010, cpu_median_s=LAST_CPU["vm"]))
+    med, p90 = timeit(masks, repeat, key="masks")
     rows.append(dict(name="candidate generation (inflation + reachability on 800x800 grid)",
-                     median_s=med, p90_s=p90, notes="per decision, 2 Hz"))
+                     median_s=med, p90_s=p90, notes="per decision, 2 Hz", cpu_median_s=LAST_CPU["masks"]))
     return rows
 
 
@@ -106,9 +112,9 @@ def bench_favm(repeat: int = 20) -> list[dict]:
                             source=np.r_[np.zeros(n_obs, int), np.ones(n_img, int)],
                             traj_id=np.r_[np.full(n_obs, -1), rng.integers(0, 3, n_img)])
     cand = rng.uniform(-6, 6, (500, 2))
-    med, p90 = timeit(lambda: compute_favm(cand, (0, 0), prims, 7, None, FavmParams()), repeat)
+    med, p90 = timeit(lambda: compute_favm(cand, (0, 0), prims, 7, None, FavmParams()), repeat, key="favm")
     return [dict(name="FAVM (500 candidates, 200k primitives of which 30k imagined)", median_s=med, p90_s=p90,
-                 target_s=0.020, notes="bin_fraction 0.4")]
+                 target_s=0.020, notes="bin_fraction 0.4", cpu_median_s=LAST_CPU["favm"])]
 
 
 # (module, function) pairs; modules that do not exist yet are reported as missing.
@@ -119,6 +125,9 @@ STAGES = [
     ("systems.local_planner", "bench_local_planner"),
     ("systems.occluder_sampler", "bench_sampler"),
     ("systems.world_models.ply_io", "bench_ply"),
+    ("systems.world_models.layout", "bench_layout"),
+    ("systems.imagination", "bench_imagination"),
+    ("systems.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),
     (__name__, "bench_favm"),
 ]
@@ -159,7 +168,8 @@ def main(argv=None) -> int:
             continue
         def fmt(x):
             return "" if x is None else (f"{x * 1e3:8.2f} ms" if x < 10 else f"{x:8.2f} s ")
-        extra = {k: v for k, v in r.items() if k not in ("name", "median_s", "p90_s", "target_s", "stage", "notes")}
+        extra = {k: (round(v, 5) if isinstance(v, float) else v) for k, v in r.items()
+                 if k not in ("name", "median_s", "p90_s", "target_s", "stage", "notes")}
         notes = r.get("notes", "") + ("  " + json.dumps(extra) if extra else "")
         print(f"{r['name'][:72]:72s} {fmt(r.get('median_s')):>10s} {fmt(r.get('p90_s')):>10s} "
               f"{fmt(r.get('target_s')):>8s}  {notes}")

@@ -194,11 +194,12 @@ def favm_terms(candidates_xy: np.ndarray, robot_xy, prims: FusedPrimitives, sets
     zeros = np.zeros(len(p))
     # Kernel truncation: a primitive farther than (farthest candidate + 4σ) from the robot adds
     # less than e^-8 of its weight to any candidate; dropping it bounds the cost.
-    reach = float(np.max(np.linalg.norm(p - np.asarray(robot_xy, float), axis=1))) if len(p) else 0.0
-    dist_r = np.linalg.norm(xy - np.asarray(robot_xy, float), axis=1) if len(xy) else np.zeros(0)
+    r_xy = np.asarray(robot_xy, float)
+    reach = float(np.sqrt(np.max(((p - r_xy) ** 2).sum(1)))) if len(p) else 0.0
+    d2_r = ((xy - r_xy) ** 2).sum(1) if len(xy) else np.zeros(0)
 
     def near(mask, cutoff):
-        return mask & (dist_r <= reach + cutoff)
+        return mask & (d2_r <= (reach + cutoff) ** 2)
 
     if use_S:
         cut = 4 * params.r_sem
@@ -255,14 +256,25 @@ def compute_favm(candidates_xy: np.ndarray, robot_xy, prims: FusedPrimitives, ta
     """The FAVM of one decision. Raises ValueError on non-finite primitives."""
     if len(prims) and not (np.all(np.isfinite(prims.means)) and np.all(np.isfinite(prims.confidences))):
         raise ValueError("fused primitives contain non-finite values")
-    sets = classify(prims, target_id, occ, params)
-    terms = favm_terms(candidates_xy, robot_xy, prims, sets, params, use_S=use_S, use_E=use_E, use_R=use_R)
+    # Only imagined primitives and observed target primitives enter S, E and R; the (many)
+    # other observed primitives matter only for the support |N_r(p)|. Selecting first keeps the
+    # per-primitive work proportional to G_img, not to the whole map.
+    z = prims.means[:, 2] if len(prims) else np.zeros(0)
+    hazard_cat = np.isin(prims.labels, np.asarray(params.hazard_categories, int))
+    nav_all = (np.abs(z) <= params.floor_z_max) & ~hazard_cat
+    keep = (prims.source == SOURCE_IMG) | (prims.labels == target_id)
+    sub = FusedPrimitives(means=prims.means[keep], labels=prims.labels[keep], confidences=prims.confidences[keep],
+                          source=prims.source[keep], traj_id=prims.traj_id[keep])
+    sets = classify(sub, target_id, occ, params)
+    terms = favm_terms(candidates_xy, robot_xy, sub, sets, params, use_S=use_S, use_E=use_E, use_R=use_R)
     per = {}
     if per_trajectory:
-        for v in np.unique(prims.traj_id[prims.source == SOURCE_IMG]):
-            per[int(v)] = favm_terms(candidates_xy, robot_xy, prims, sets, params, use_S=use_S, use_E=use_E,
-                                     use_R=use_R, img_mask=prims.traj_id == v)
-    return FavmResult(terms=terms, support=support_counts(candidates_xy, prims, sets, params.r),
+        for v in np.unique(sub.traj_id[sub.source == SOURCE_IMG]):
+            per[int(v)] = favm_terms(candidates_xy, robot_xy, sub, sets, params, use_S=use_S, use_E=use_E,
+                                     use_R=use_R, img_mask=sub.traj_id == v)
+    nav_sets = PrimitiveSets(target_real=nav_all, target_hyp=nav_all, navigable=nav_all, f_new=nav_all,
+                             hazard_img=nav_all, uncertain_img=nav_all)
+    return FavmResult(terms=terms, support=support_counts(candidates_xy, prims, nav_sets, params.r),
                       per_trajectory=per, num_img=int((prims.source == SOURCE_IMG).sum()),
                       num_target_hyp=int(sets.target_hyp.sum()), num_f_new=int(sets.f_new.sum()),
                       num_hazard_img=int(sets.hazard_img.sum()))
