@@ -242,6 +242,9 @@ class NavigatorParams:
     selector: SelectorParams = dataclasses.field(default_factory=SelectorParams)
     random_seed: int = 0  # seed of the `random` policy
     random_hold_decisions: int = 10  # the random policy keeps a waypoint this many decisions
+    # The random policy is a goal-blind sanity floor (like ObjectNav's random agents): it ignores
+    # detections and issues STOP with this probability per decision (expected after 100 steps).
+    random_stop_probability: float = 0.01
     initial_spin_decisions: int = 14  # decisions spent turning in place at the start (look around)
     spin_rate: float = 0.9  # rad/s of the look-around turn (≤ the Go2's |ωz| limit)
     recovery_spin_after: int = 4  # consecutive decisions without candidates before turning in place
@@ -322,6 +325,11 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     if st.decision_count == 1:
         st.spin_remaining = params.initial_spin_decisions
     targets = verified_target_points(detections)
+    if params.policy == "random":
+        rng_stop = np.random.default_rng([params.random_seed, st.decision_count, 7])
+        if rng_stop.random() < params.random_stop_probability:
+            st.stop = True
+            return st, NavigationGoal(xy=None, stop=True, timestamp=time), False
     if targets is not None and st.first_target_sighting_step < 0:
         st.first_target_sighting_step = st.decision_count
         st.first_target_sighting_time = time
@@ -380,7 +388,9 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         if m_fa is not None:
             m_fa = np.where(excluded, -1.0, m_fa)
     sel_state, decision = select_waypoint(st.selector, candidates_xy=cand.xy, m_bar=m_bar, m_fa=m_fa,
-                                          robot_xy=vm.robot_xy, target_points_xy=targets, reachable=vm.reachable,
+                                          robot_xy=vm.robot_xy,
+                                          target_points_xy=None if params.policy == "random" else targets,
+                                          reachable=vm.reachable,
                                           occ=vm.occupancy, params=params.selector)
     st.selector = sel_state
     st.last_decision = decision
