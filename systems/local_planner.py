@@ -1042,6 +1042,9 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
     if key is None or view is None or view.key != key:
         view, map_fault = make_map_view(occupancy) if key is not None else (None, "bad_map")
         map_changed = True
+    if map_fault == "empty_map" and float(getattr(occupancy, "timestamp", 0.0)) < 0:
+        # No map published yet (the mapper has not integrated its first frame): wait, not a fault.
+        return done(None, zero, zero, "idle", "no_map_yet")
     if map_fault:
         return done(None, zero, zero, "fault", map_fault, fault=map_fault)
     if not _pose_ok(pose):

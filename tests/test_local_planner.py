@@ -333,8 +333,8 @@ def test_nonfinite_inputs_zero_command_and_count_fault(case):
         inputs["goal"] = NavigationGoal(xy=np.array([np.nan, 1.0]), timestamp=1.0)
     elif case == "velocity":
         inputs["base_velocity"] = np.array([0.1, np.inf, 0.0])
-    elif case == "empty_map":
-        inputs["occupancy"] = OccupancyMap()
+    elif case == "empty_map":  # a published (timestamped) map without cells
+        inputs["occupancy"] = OccupancyMap(timestamp=1.0)
     else:
         inputs["occupancy"] = OccupancyMap(resolution=float("nan"), cells=occ.cells)
     dut = PlannerMemory(ref_velocity=np.array([0.3, 0.0, 0.2]))
@@ -478,3 +478,12 @@ def test_leaf_system_unconnected_goal_is_a_fault():
     status = dut.GetOutputPort("planner_status").Eval(context)
     assert status.status == "fault" and status.faults.get("missing_input", 0) >= 1
     assert not np.any(dut.GetOutputPort("velocity_command").Eval(context))
+
+
+def test_no_map_yet_is_idle_not_a_fault():
+    dut = PlannerMemory()
+    dut = local_planner_update(dut, occupancy=OccupancyMap(), pose=np.array([1.0, 1.0, 0.0]),
+                               base_velocity=np.zeros(3), goal=NavigationGoal(xy=np.array([1.5, 1.5]), timestamp=0.0),
+                               time=0.0, config=CONFIG, params=PARAMS)
+    assert dut.status.status == "idle" and dut.status.detail == "no_map_yet"
+    assert not np.any(dut.command) and not dut.status.faults
