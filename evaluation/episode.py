@@ -45,6 +45,7 @@ class EpisodeConfig:
     width: int = 320  # camera resolution of the episode
     height: int = 240
     color_scale: float = 1.0  # colour/label render scale (systems/rgbd_sensor.SensorConfig.color_scale)
+    color_mode: str = "shaded_labels"  # colour image source (SensorConfig.color_mode)
     seed: int = 0  # seeds the random policy, sensor noise and stochastic world models
     station: StationConfig | None = None  # None: defaults with the resolution above
     navigator: NavigatorConfig | None = None  # None: the variant's preset
@@ -112,7 +113,8 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
     go2 = load_go2_params()
     gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=go2.planning_radius))
     station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height,
-                                                                   color_scale=cfg.color_scale))
+                                                                   color_scale=cfg.color_scale,
+                                                                   color_mode=cfg.color_mode))
     if record and meshcat is None:
         from diagrams.meshcat_viz import MakeLocalMeshcat
         meshcat = MakeLocalMeshcat()
@@ -221,7 +223,9 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
     out.update(dataclasses.asdict(m))
     out.update(variant=cfg.variant, wall_time_s=time.perf_counter() - wall0, message=message,
                hazard_kind=events.hazard_kind, final_xy=[float(v) for v in xy[-1]],
-               resolution=f"{station_cfg.sensor.width}x{station_cfg.sensor.height}", max_speed_mps=max_speed)
+               resolution=f"{station_cfg.sensor.width}x{station_cfg.sensor.height}",
+               color_mode=station_cfg.sensor.color_mode, color_scale=station_cfg.sensor.color_scale,
+               max_speed_mps=max_speed)
     if nav is not None:
         _add_navigator_stats(out, nav, context)
     return out

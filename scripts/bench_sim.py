@@ -6,9 +6,12 @@
 Each row is a dict {name, median_s, p90_s, ...}:
 
 - ``sim_build``: scenario -> station Diagram + default Context (seconds per build).
-- ``render_WxH``: one camera frame (colour + depth + label renders and packing), seconds;
+- ``render_WxH[_labelsS][_render]``: one camera frame (depth + label renders, the colour image
+  and packing), seconds; no suffix = the default sensor (full-resolution labels, colour shaded
+  from labels: ``SensorConfig.color_mode``), ``_labels0.5`` = labels at half resolution,
+  ``_render`` = VTK's colour render instead of label shading;
   ``cpu_median_s`` is its process-CPU time (Mesa llvmpipe renders on the CPU, in threads).
-- ``sim_WxH``: wall seconds per simulated second of the station driven by the ground-truth
+- ``sim_WxH[...]``: wall seconds per simulated second of the station driven by the ground-truth
   demo policy through the apartment (sensor at 5 Hz); extra keys ``rtf_median`` (simulated /
   wall seconds, the real-time factor), ``rtf_p10`` (the slow tail), ``cpu_rtf_median``
   (simulated / process-CPU seconds: what one otherwise idle core would give; wall time on a
@@ -34,7 +37,7 @@ from evaluation.metrics import GroundTruth
 from scenes.grid import build_nav_grid
 from scenes.scenario import Scenario, parse_scenario
 from systems.go2_params import load_go2_params
-from systems.rgbd_sensor import SensorConfig, pack_frame
+from systems.rgbd_sensor import SensorConfig, pack_frame, shading_of
 from systems.scripted_policy import ScriptedPolicy
 
 APARTMENT_YAML = """
@@ -127,7 +130,9 @@ def _time_drive(sc, gt, config, sim_seconds, warmup_s=0.5):
 
 def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
                      resolutions=((320, 240), (640, 480)), scenario: Scenario | None = None,
-                     include_plant_only: bool = True, color_scales=(1.0, 0.5)) -> list[dict]:
+                     include_plant_only: bool = True,
+                     color_variants=((1.0, "shaded_labels"), (1.0, "render"), (0.5, "shaded_labels"))
+                     ) -> list[dict]:
     """Runs the benchmarks (see the module docstring); returns one row per measurement."""
     sc = apartment_scenario() if scenario is None else scenario
     params = load_go2_params()
@@ -147,9 +152,10 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
     rows.append(dict(name="sim_build", median_s=med, p90_s=p90, target_s=2.0,
                      notes="scenario -> station Diagram + Context", **base))
 
-    for (w, h), cs in [(r, c) for r in resolutions for c in color_scales]:
-        config = StationConfig(sensor=SensorConfig(width=w, height=h, color_scale=cs))
-        tag = f"{w}x{h}" + ("" if cs == 1.0 else f"_color{cs:g}")
+    for (w, h), (cs, mode) in [(r, c) for r in resolutions for c in color_variants]:
+        config = StationConfig(sensor=SensorConfig(width=w, height=h, color_scale=cs, color_mode=mode))
+        tag = (f"{w}x{h}" + ("" if cs == 1.0 else f"_labels{cs:g}")
+               + ("" if mode == "shaded_labels" else f"_{mode}"))
         # One camera frame: force a render by moving the base between samples.
         station = MakeNavigationStation(sc, config=config)
         context = station.CreateDefaultContext()
@@ -160,23 +166,24 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
         plant_context = plant.GetMyMutableContextFromRoot(context)
         sensor_context = sensor.GetMyContextFromRoot(context)
         K = params.camera.intrinsics(w, h)
+        shading = shading_of(config.sensor)
         renders, render_cpu = [], []
         for k in range(max(5, 4 * repeats) + 2):
             joint.set_rotation(plant_context, 0.05 * k)  # a new pose: nothing cached
             t, c = time.perf_counter(), time.process_time()
-            pack_frame(sensor.color_image_output_port().Eval(sensor_context).data,
-                       sensor.depth_image_32F_output_port().Eval(sensor_context).data,
+            rgba = None if shading else sensor.color_image_output_port().Eval(sensor_context).data
+            pack_frame(rgba, sensor.depth_image_32F_output_port().Eval(sensor_context).data,
                        sensor.label_image_output_port().Eval(sensor_context).data, K=K,
                        X_WC=np.eye(4), timestamp=0.0, depth_min=params.camera.depth_min,
                        depth_max=params.camera.depth_max, noise=config.sensor.depth_noise,
-                       frame_index=k)
+                       frame_index=k, shading=shading)
             if k >= 2:  # skip warm-up frames
                 renders.append(time.perf_counter() - t)
                 render_cpu.append(time.process_time() - c)
         med, p90 = _stats(renders)
         rows.append(dict(name=f"render_{tag}", median_s=med, p90_s=p90, resolution=f"{w}x{h}",
-                         cpu_median_s=float(np.median(render_cpu)),
-                         notes="colour + depth + label renders and packing of one frame", **base))
+                         cpu_median_s=float(np.median(render_cpu)), color_mode=mode,
+                         notes="depth + label (+ colour) renders and packing of one frame", **base))
 
         walls, cpus = [], []
         for _ in range(repeats):
@@ -189,7 +196,7 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
                          notes="wall s per simulated s (RTF = 1/median)", rtf_median=1.0 / med,
                          rtf_p10=1.0 / p90, cpu_rtf_median=1.0 / float(np.median(cpus)),
                          sim_seconds=sim_seconds, sensor_hz=config.sensor.rate_hz,
-                         resolution=f"{w}x{h}", color_scale=cs, **base))
+                         resolution=f"{w}x{h}", color_scale=cs, color_mode=mode, **base))
 
     if include_plant_only:
         # The same drive with a camera that never renders after the first frame.

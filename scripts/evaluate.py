@@ -54,6 +54,7 @@ def build_specs(args) -> list[EpisodeSpec]:
                 specs.append(EpisodeSpec(suite=suite, episode_id=eid, scenario=scen, variant=v, world_model=wm,
                                          max_steps=args.max_steps, width=args.width, height=args.height,
                                          seed=args.seed, extra=(("color_scale", args.color_scale),
+                                                                ("color_mode", args.color_mode),
                                                                 ("latency", args.latency))))
     return specs
 
@@ -73,6 +74,8 @@ def main(argv=None) -> int:
     ap.add_argument("--height", type=int, default=240)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--color-scale", type=float, default=1.0, help="colour/label render scale (0.5 ~2x faster)")
+    ap.add_argument("--color-mode", default="shaded_labels", choices=("shaded_labels", "render"),
+                    help="colour image source (systems/rgbd_sensor.SensorConfig.color_mode)")
     ap.add_argument("--latency", default="measured", help="measured | fixed:SECONDS (imagination variants)")
     args = ap.parse_args(argv)
     specs = build_specs(args)

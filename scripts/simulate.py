@@ -128,6 +128,8 @@ def main(argv=None) -> int:
     ap.add_argument("--resolution", default="320x240", help="camera WxH (default 320x240)")
     ap.add_argument("--color-scale", type=float, default=1.0,
                     help="render colour/labels at this fraction of the resolution (0.5: ~2x faster sim)")
+    ap.add_argument("--color-mode", default="shaded_labels", choices=("shaded_labels", "render"),
+                    help="colour image: shaded from labels + depth (default, ~2x faster) or VTK's render")
     ap.add_argument("--realtime", type=float, default=0.0,
                     help="target real-time rate when watching live (0 = as fast as possible)")
     wall0 = time.perf_counter()
@@ -157,7 +159,7 @@ def main(argv=None) -> int:
         cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
-                            color_scale=args.color_scale)
+                            color_scale=args.color_scale, color_mode=args.color_mode)
         result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)

@@ -6,7 +6,10 @@ z forward) and renders colour, depth and label images. :class:`RgbdFramePacker` 
 whenever something evaluates a port) and keeps the latest :class:`systems.types.RgbdFrame` in
 its abstract state:
 
-- rgb: uint8 (H, W, 3);
+- rgb: uint8 (H, W, 3): by default (``color_mode="shaded_labels"``) NOT a colour render but
+  computed from the label and depth images (category albedo x Lambertian shading with normals
+  from depth: a stand-in that makes the simulation ~2x faster, see SensorConfig.color_mode);
+  ``color_mode="render"`` gives VTK's colour render;
 - depth: float32 metres, 0 where invalid (Drake reports 0 closer than depth_min and +inf beyond
   depth_max; both become 0);
 - labels: int32 category ids (the render label of every scene geometry is its category id,
@@ -48,6 +51,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, State
 from pydrake.systems.sensors import CameraInfo, Image, PixelType, RgbdSensor
 
+from scenes import categories
 from systems.go2_params import Go2Params
 from systems.types import RgbdFrame
 
@@ -75,10 +79,23 @@ class SensorConfig:
     ceiling_light_intensity: float = 0.8  # directional light from above (world frame), lights floors
     depth_noise: DepthNoiseConfig = dataclasses.field(default_factory=DepthNoiseConfig)
     # Colour and label images are rendered at this fraction of the depth resolution and
-    # upsampled (nearest) to it. 1.0 = all full resolution (default). VTK's colour pass is the
-    # simulation's bottleneck (3-4x the depth pass); 0.5 quarters its cost at the price of
-    # label edges one low-resolution pixel wide (BUILD_NOTES.md, "Rendering speed").
+    # upsampled (nearest) to it. 1.0 = all full resolution (default). 0.5 quarters the cost
+    # of the label (and colour) pass at the price of label edges one low-resolution pixel
+    # wide (BUILD_NOTES.md, "Rendering speed").
     color_scale: float = 1.0
+    # Where the colour image comes from:
+    # - "shaded_labels" (default): no colour render; the image is computed from the label and
+    #   depth images: per-category albedo (scenes/categories.yaml) x Lambertian shading by the
+    #   same two lights, with normals from the depth image. VTK's colour pass costs 3-4x its
+    #   depth pass on a CPU (Mesa llvmpipe) and nothing in the navigator reads colour beyond
+    #   display and the world-model request, so this is what makes the simulation's speed
+    #   targets reachable (BUILD_NOTES.md, "Rendering speed"). A stand-in for a colour render:
+    #   per-part shades of an object are lost and textures are never shown.
+    # - "render": Drake/VTK's colour render (use for textured meshes, e.g. HM3D scans).
+    color_mode: str = "shaded_labels"
+    ambient: float = 0.25  # shaded_labels: light reaching a surface that faces neither light
+    # World-frame direction the ceiling light travels (VTK's light and the shading use it).
+    ceiling_light_direction: tuple[float, float, float] = (0.3, 0.2, -1.0)
 
 
 # ------------------------------------------------------------------------------------------
@@ -126,17 +143,163 @@ def add_depth_noise(depth: np.ndarray, cfg: DepthNoiseConfig, frame_index: int,
     return np.where(ok, noisy, np.float32(0.0))
 
 
-def pack_frame(rgba: np.ndarray, depth: np.ndarray, labels: np.ndarray, *, K: np.ndarray,
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class LabelShading:
+    """What :func:`shade_labels` needs: per-category albedo and the lights."""
+
+    albedo: np.ndarray  # (N, 3) float32 in [0, 1]; row = category id
+    background: np.ndarray  # (3,) float32, colour where nothing is in view (label 0)
+    ambient: float
+    headlight: float  # intensity of the light travelling along the camera's +z
+    ceiling: float  # intensity of the world-frame light
+    ceiling_direction_W: np.ndarray  # (3,) unit vector the ceiling light travels along
+
+    def __post_init__(self):
+        # Per-channel (256,) uint8 OpenCV lookup tables: category id -> albedo, 0 -> background
+        # (three 1-channel cv2.LUT calls are 2x faster than one on a 3-channel image).
+        lut = np.zeros((256, 3), np.uint8)
+        lut[:len(self.albedo)] = np.round(np.clip(self.albedo[:256], 0, 1) * 255)
+        lut[0] = np.round(np.clip(self.background, 0, 1) * 255)
+        object.__setattr__(self, "luts", tuple(np.ascontiguousarray(lut[:, c]) for c in range(3)))
+
+    @staticmethod
+    def from_config(config: "SensorConfig") -> "LabelShading":
+        cats = categories.all_categories()
+        if max(c.id for c in cats) > 255:
+            raise ValueError("label shading supports category ids up to 255")
+        albedo = np.zeros((max(c.id for c in cats) + 1, 3), np.float32)
+        for c in cats:
+            albedo[c.id] = c.color
+        d = np.asarray(config.ceiling_light_direction, float)
+        if not np.all(np.isfinite(d)) or np.linalg.norm(d) == 0:
+            raise ValueError(f"ceiling_light_direction must be a non-zero vector (got {d})")
+        return LabelShading(albedo=albedo, background=np.asarray(DEFAULT_CLEAR_COLOR, np.float32),
+                            ambient=float(config.ambient), headlight=float(config.headlight_intensity),
+                            ceiling=float(config.ceiling_light_intensity),
+                            ceiling_direction_W=d / np.linalg.norm(d))
+
+
+# Drake's RenderEngineVtkParams.default_clear_color (the colour render's background).
+DEFAULT_CLEAR_COLOR = (204 / 255, 229 / 255, 1.0)
+
+
+_BACK_DIFF = (np.array([[-1.0, 1.0, 0.0]], np.float32), np.array([[-1.0], [1.0], [0.0]], np.float32))
+_FWD_DIFF = (np.array([[0.0, -1.0, 1.0]], np.float32), np.array([[0.0], [-1.0], [1.0]], np.float32))
+
+
+def _one_sided_difference(z: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, along ``axis`` (1 = columns, 0 = rows), the one-sided depth difference of
+    smaller magnitude (backward z[i] - z[i-1] or forward z[i+1] - z[i]), so a pixel next to a
+    depth edge takes the slope of its own surface, and the depth of the neighbour it used. The
+    first and last pixels use the inward side. OpenCV, not numpy: this runs on every frame and
+    np.diff / np.where cost ~10x more."""
+    k = 0 if axis == 1 else 1
+    back = cv2.filter2D(z, cv2.CV_32F, _BACK_DIFF[k], borderType=cv2.BORDER_REPLICATE)
+    fwd = cv2.filter2D(z, cv2.CV_32F, _FWD_DIFF[k], borderType=cv2.BORDER_REPLICATE)
+    if axis == 1:  # the replicated border makes the outward difference 0
+        back[:, 0], fwd[:, -1] = np.inf, np.inf
+    else:
+        back[0], fwd[-1] = np.inf, np.inf
+    use_back = cv2.compare(np.abs(back), np.abs(fwd), cv2.CMP_LT)
+    diff, neighbour = fwd.copy(), z + fwd
+    cv2.copyTo(back, use_back, diff)
+    cv2.copyTo(z - back, use_back, neighbour)
+    return diff, neighbour
+
+
+def _raw_normal(depth: np.ndarray, K: np.ndarray):
+    """Unnormalised camera-frame normals facing the camera, (nx, ny, nz) each (H, W) float32,
+    and 1 / |n| (0 where the depth is invalid).
+
+    The normal is the cross product of the chords to the chosen neighbours along u and v, so it
+    is exact for planes. With x = (u - cx) / fx, y = (v - cy) / fy, depth differences du, dv and
+    neighbour depths z_u, z_v (a = z_u / fx, b = z_v / fy), the chords are
+    (x du + a, y du, du) and (x dv, y dv + b, dv); minus their cross product is
+    (b du, a dv, -(a b + x b du + y a dv)).
+    """
+    z = np.ascontiguousarray(depth, np.float32)
+    h, w = z.shape
+    du, zu = _one_sided_difference(z, 1)
+    dv, zv = _one_sided_difference(z, 0)
+    x = (np.arange(w, dtype=np.float32) + np.float32(0.5 - K[0, 2])) / np.float32(K[0, 0])
+    y = (np.arange(h, dtype=np.float32) + np.float32(0.5 - K[1, 2])) / np.float32(K[1, 1])
+    zu *= np.float32(1.0 / K[0, 0])  # a
+    zv *= np.float32(1.0 / K[1, 1])  # b
+    nx = zv * du
+    ny = zu * dv
+    nz = zu * zv
+    nz += x[None, :] * nx
+    nz += y[:, None] * ny
+    np.negative(nz, out=nz)
+    norm2 = nx * nx
+    norm2 += ny * ny
+    norm2 += nz * nz
+    np.maximum(norm2, np.float32(1e-24), out=norm2)
+    inv = (z > 0).astype(np.float32)
+    inv /= np.sqrt(norm2)
+    return nx, ny, nz, inv
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit surface normals (H, W, 3) in the camera frame from a depth image, facing the camera
+    (n . P < 0 for the back-projected point P); (0, 0, 0) where the depth is invalid (0).
+    Along each image axis the depth slope is the one-sided difference of smaller magnitude."""
+    nx, ny, nz, inv = _raw_normal(depth, K)
+    return np.stack([nx * inv, ny * inv, nz * inv], axis=-1)
+
+
+def shade_labels(labels: np.ndarray, depth: np.ndarray, K: np.ndarray, R_WC: np.ndarray,
+                 shading: LabelShading) -> np.ndarray:
+    """(H, W, 3) uint8 colour image from category labels and depth (same size):
+    albedo[label] x (ambient + sum of Lambertian terms of the headlight and the ceiling light).
+    Pixels with a label but no valid depth (beyond the depth range) are shaded as if facing the
+    camera; label 0 (nothing in view) gets the background colour.
+    """
+    lab8 = np.clip(np.asarray(labels), 0, 255).astype(np.uint8)
+    nx, ny, nz, inv = _raw_normal(depth, K)
+    # Lambert terms on the unnormalised normal, divided by |n| once. The headlight travels
+    # along +z_C, so it lights surfaces with n_z < 0.
+    light = np.maximum(-nz, 0)
+    light *= np.float32(shading.headlight)
+    if shading.ceiling > 0:
+        l_C = (np.asarray(R_WC, float).T @ shading.ceiling_direction_W).astype(np.float32)
+        nx *= -l_C[0]
+        nx -= ny * l_C[1]
+        nx -= nz * l_C[2]  # nx is now -(n . l)
+        np.maximum(nx, 0, out=nx)
+        nx *= np.float32(shading.ceiling)
+        light += nx
+    light *= inv
+    light += np.float32(shading.ambient)
+    light[inv == 0] = np.float32(shading.ambient + shading.headlight)  # beyond the depth range
+    light[lab8 == 0] = 1.0  # the background colour, unshaded
+    albedo = cv2.merge([cv2.LUT(lab8, lut) for lut in shading.luts])
+    return cv2.multiply(albedo, cv2.cvtColor(light, cv2.COLOR_GRAY2RGB), dtype=cv2.CV_8U)
+
+
+def pack_frame(rgba: np.ndarray | None, depth: np.ndarray, labels: np.ndarray, *, K: np.ndarray,
                X_WC: np.ndarray, timestamp: float, depth_min: float, depth_max: float,
-               noise: DepthNoiseConfig, frame_index: int, source: str = "sim_vtk") -> RgbdFrame:
-    """Raw renderer images -> a clean RgbdFrame (copies; never aliases the renderer's buffers)."""
+               noise: DepthNoiseConfig, frame_index: int, source: str = "sim_vtk",
+               shading: LabelShading | None = None) -> RgbdFrame:
+    """Raw renderer images -> a clean RgbdFrame (copies; never aliases the renderer's buffers).
+
+    ``rgba`` None: the colour image is :func:`shade_labels` of the (noise-free) depth and the
+    labels, which ``shading`` must then give.
+    """
     d = clean_depth(depth, depth_min, depth_max)
-    d = add_depth_noise(d, noise, frame_index, depth_min, depth_max)
-    rgb, lab = rgba_to_rgb(rgba), clean_labels(labels)
-    if rgb.shape[:2] != d.shape:  # colour / labels rendered at a reduced resolution
-        size = (d.shape[1], d.shape[0])
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_NEAREST)
+    lab = clean_labels(labels)
+    size = (d.shape[1], d.shape[0])
+    if lab.shape != d.shape:  # labels (and colour) rendered at a reduced resolution
         lab = cv2.resize(lab, size, interpolation=cv2.INTER_NEAREST)
+    if rgba is None:
+        if shading is None:
+            raise ValueError("pack_frame: no colour image and no shading to compute one")
+        rgb = shade_labels(lab, d, K, np.asarray(X_WC, float)[:3, :3], shading)
+    else:
+        rgb = rgba_to_rgb(rgba)
+        if rgb.shape[:2] != d.shape:
+            rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_NEAREST)
+    d = add_depth_noise(d, noise, frame_index, depth_min, depth_max)
     frame = RgbdFrame(rgb=rgb,
                       depth=d, labels=lab, K=np.array(K, float),
                       X_WC=np.array(X_WC, float), timestamp=float(timestamp), source=source)
@@ -153,7 +316,8 @@ def render_params(config: SensorConfig) -> RenderEngineVtkParams:
         lights.append(LightParameter(type="directional", frame="camera", direction=[0.0, 0.0, 1.0],
                                      intensity=config.headlight_intensity))
     if config.ceiling_light_intensity > 0:
-        lights.append(LightParameter(type="directional", frame="world", direction=[0.3, 0.2, -1.0],
+        lights.append(LightParameter(type="directional", frame="world",
+                                     direction=list(config.ceiling_light_direction),
                                      intensity=config.ceiling_light_intensity))
     return RenderEngineVtkParams(lights=lights, backend=config.render_backend)
 
@@ -176,22 +340,26 @@ class _FrameHolder:
 class RgbdFramePacker(LeafSystem):
     """Samples the RgbdSensor images at a fixed rate into an RgbdFrame held in abstract state.
 
-    Input ports: color_image (ImageRgba8U), depth_image_32f (ImageDepth32F),
-      label_image (ImageLabel16I), X_WC (RigidTransform; the sensor's body_pose_in_world)
+    Input ports: color_image (ImageRgba8U; only without ``shading``), depth_image_32f
+      (ImageDepth32F), label_image (ImageLabel16I), X_WC (RigidTransform; the sensor's
+      body_pose_in_world)
     Output ports: rgbd (RgbdFrame; the latest sample, timestamp < 0 before the first)
     State: abstract [the latest RgbdFrame, in an immutable holder], discrete [frame index]
     """
 
     def __init__(self, *, K: np.ndarray, rate_hz: float, depth_min: float, depth_max: float,
                  noise: DepthNoiseConfig | None = None, width: int = 640, height: int = 480,
-                 color_width: int | None = None, color_height: int | None = None):
+                 color_width: int | None = None, color_height: int | None = None,
+                 shading: LabelShading | None = None):
+        """``shading`` given: no colour input; the colour image is shade_labels(labels, depth)."""
         super().__init__()
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0 (got {rate_hz})")
         self._K = np.array(K, float)
         self._range = (float(depth_min), float(depth_max))
         self._noise = DepthNoiseConfig() if noise is None else noise
-        self._color = self.DeclareAbstractInputPort(
+        self._shading = shading
+        self._color = None if shading is not None else self.DeclareAbstractInputPort(
             "color_image", AbstractValue.Make(Image[PixelType.kRgba8U](color_width or width, color_height or height)))
         self._depth = self.DeclareAbstractInputPort(
             "depth_image_32f", AbstractValue.Make(Image[PixelType.kDepth32F](width, height)))
@@ -215,10 +383,11 @@ class RgbdFramePacker(LeafSystem):
     def _sample(self, context: Context, state: State):
         k = int(context.get_discrete_state(self._count_state).GetAtIndex(0))
         frame = pack_frame(
-            self._color.Eval(context).data, self._depth.Eval(context).data,
-            self._label.Eval(context).data, K=self._K,
+            None if self._color is None else self._color.Eval(context).data,
+            self._depth.Eval(context).data, self._label.Eval(context).data, K=self._K,
             X_WC=self._X_WC.Eval(context).GetAsMatrix4(), timestamp=context.get_time(),
-            depth_min=self._range[0], depth_max=self._range[1], noise=self._noise, frame_index=k)
+            depth_min=self._range[0], depth_max=self._range[1], noise=self._noise, frame_index=k,
+            shading=self._shading)
         state.get_mutable_abstract_state(int(self._frame_state)).set_value(_FrameHolder(frame))
         state.get_mutable_discrete_state(self._count_state).SetAtIndex(0, k + 1)
 
@@ -236,6 +405,16 @@ def color_size(config: SensorConfig) -> tuple[int, int]:
     if not 0 < s <= 1:
         raise ValueError(f"color_scale must be in (0, 1] (got {s})")
     return max(1, int(round(config.width * s))), max(1, int(round(config.height * s)))
+
+
+COLOR_MODES = ("shaded_labels", "render")
+
+
+def shading_of(config: SensorConfig) -> LabelShading | None:
+    """The packer's label shading for ``config.color_mode`` (None = use the colour render)."""
+    if config.color_mode not in COLOR_MODES:
+        raise ValueError(f"color_mode must be one of {COLOR_MODES} (got {config.color_mode!r})")
+    return LabelShading.from_config(config) if config.color_mode == "shaded_labels" else None
 
 
 def camera_models(params: Go2Params, config: SensorConfig) -> tuple[ColorRenderCamera, DepthRenderCamera]:
@@ -279,12 +458,14 @@ def AddRgbdSensor(builder: DiagramBuilder, scene_graph: SceneGraph, plant: Multi
                                     RgbdSensor(parent_id, X_PC, color_camera, depth_camera))
     builder.Connect(scene_graph.get_query_output_port(), sensor.query_object_input_port())
     K = params.camera.intrinsics(config.width, config.height)
+    shading = shading_of(config)
     packer = builder.AddNamedSystem("rgbd_packer", RgbdFramePacker(
         K=K, rate_hz=config.rate_hz, depth_min=params.camera.depth_min,
         depth_max=params.camera.depth_max, noise=config.depth_noise,
         width=config.width, height=config.height, color_width=color_size(config)[0],
-        color_height=color_size(config)[1]))
-    builder.Connect(sensor.color_image_output_port(), packer.GetInputPort("color_image"))
+        color_height=color_size(config)[1], shading=shading))
+    if shading is None:  # colour_mode "render"; otherwise the colour pass never runs
+        builder.Connect(sensor.color_image_output_port(), packer.GetInputPort("color_image"))
     builder.Connect(sensor.depth_image_32F_output_port(), packer.GetInputPort("depth_image_32f"))
     builder.Connect(sensor.label_image_output_port(), packer.GetInputPort("label_image"))
     builder.Connect(sensor.body_pose_in_world_output_port(), packer.GetInputPort("X_WC"))

@@ -76,12 +76,13 @@ def scripted_command(gt: GroundTruth, field: np.ndarray, xy, yaw: float,
     """(body-frame command, stop) of the ground-truth path-following demo policy."""
     sc = gt.scenario
     xy = np.asarray(xy, float)
-    inside = float(distance_to_target(sc, xy)) <= sc.success_distance - cfg.stop_margin
+    d_target = float(distance_to_target(sc, xy))
+    inside = d_target <= sc.success_distance - cfg.stop_margin
     spec = gt.grid.spec
     row, col = (int(v) for v in spec.world_to_cell(xy))
     cell = _snap_to_field(field, row, col)
     if inside and (cell is None or field[cell] <= 0.0 or
-                   float(distance_to_target(sc, xy)) <= sc.success_distance - 2 * cfg.stop_margin):
+                   d_target <= sc.success_distance - 2 * cfg.stop_margin):
         return np.zeros(3), True
     if cell is None:  # off the navigable grid and nothing near: stand still (the runner times out)
         return np.zeros(3), False

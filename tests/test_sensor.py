@@ -166,3 +166,101 @@ def test_reduced_colour_resolution_is_upsampled_to_the_depth_grid():
     # Labels still name what depth sees: where the depth is valid and labelled, it is a real category.
     assert set(np.unique(f.labels)) <= {0, 3, 6, 7, 9, 30, 31, 40, 41}
     assert (f.labels == 31).mean() > 0.1  # the floor
+
+
+# ------------------------------------------------------------------------------------------
+# Colour from labels and depth (SensorConfig.color_mode = "shaded_labels", the default).
+
+def _plane_depth(n_C, d, K, w, h):
+    """Depth image of the plane {P : n . P = d} (camera frame) seen through K."""
+    u, v = np.meshgrid(np.arange(w) + 0.5, np.arange(h) + 0.5)
+    r = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+    return (d / (r @ n_C)).astype(np.float32)
+
+
+def test_depth_normals_of_a_tilted_plane_match_its_normal():
+    from systems.rgbd_sensor import depth_normals
+
+    K = load_go2_params().camera.intrinsics(W, H)
+    n = np.array([0.3, -0.4, -1.0])
+    n /= np.linalg.norm(n)  # facing the camera (n . P < 0 for points in front)
+    depth = _plane_depth(n, -2.0, K, W, H)
+    assert np.all(depth > 0)
+    got = depth_normals(depth, K)
+    # Chords between neighbouring back-projected points lie in the plane: exact up to float32.
+    np.testing.assert_allclose(got.reshape(-1, 3), np.tile(n, (W * H, 1)), atol=1e-4)
+
+
+def test_depth_normals_next_to_a_depth_edge_take_their_own_surface():
+    from systems.rgbd_sensor import depth_normals
+
+    K = load_go2_params().camera.intrinsics(W, H)
+    near = _plane_depth(np.array([0.0, 0.0, -1.0]), -1.0, K, W, H)  # fronto-parallel at 1 m
+    n_far = np.array([0.6, 0.0, -0.8])
+    far = _plane_depth(n_far, -3.0, K, W, H)
+    depth = np.where(np.arange(W)[None, :] < W // 2, near, far)
+    depth[:, -3:] = 0.0  # no return
+    got = depth_normals(depth, K)
+    np.testing.assert_allclose(got[:, W // 2 - 1], np.tile([0.0, 0.0, -1.0], (H, 1)), atol=1e-4)  # last near column
+    np.testing.assert_allclose(got[:, W // 2], np.tile(n_far, (H, 1)), atol=1e-4)  # first far one
+    assert np.all(got[:, -3:] == 0)
+
+
+def test_shaded_labels_are_albedo_times_lambert_light():
+    from systems.rgbd_sensor import LabelShading, shade_labels
+
+    K = load_go2_params().camera.intrinsics(W, H)
+    cfg = SensorConfig(ambient=0.2, headlight_intensity=0.5, ceiling_light_intensity=0.8,
+                       ceiling_light_direction=(0.0, 0.0, -1.0))
+    shading = LabelShading.from_config(cfg)
+    depth = _plane_depth(np.array([0.0, 0.0, -1.0]), -2.0, K, W, H)  # a wall 2 m ahead
+    labels = np.full((H, W), CABINET, np.int32)
+    labels[:, :10] = 0  # nothing in view
+    depth[:5] = 0.0  # beyond the depth range
+    # Camera looking along world +x, level: z_C = x_W, y_C = -z_W. The ceiling light travels
+    # along -z_W = +y_C, i.e. parallel to the wall: no ceiling term on it.
+    R_WC = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    rgb = shade_labels(labels, depth, K, R_WC, shading).astype(float)
+    albedo = np.round(np.array(categories.by_id(CABINET).color) * 255)
+    np.testing.assert_allclose(rgb[10:, 10:].reshape(-1, 3), np.tile(albedo * 0.7, ((H - 10) * (W - 10), 1)), atol=1.01)
+    np.testing.assert_allclose(rgb[:5, 10:].reshape(-1, 3), np.tile(albedo * 0.7, (5 * (W - 10), 1)), atol=1.01)
+    np.testing.assert_allclose(rgb[:, :10].reshape(-1, 3), np.tile(np.round(np.array(shading.background) * 255), (H * 10, 1)), atol=1.01)
+    # The floor (normal up, +(-y_C)) gets the ceiling light in full, not the headlight.
+    floor = _plane_depth(np.array([0.0, -1.0, 0.0]), -0.3, K, W, H)  # y_C = 0.3 below the camera
+    floor[floor <= 0] = 0.0  # above the horizon: no floor
+    rgb_f = shade_labels(np.full((H, W), categories.FLOOR, np.int32), floor, K, R_WC, shading).astype(float)
+    alb_f = np.round(np.array(categories.by_id(categories.FLOOR).color) * 255)
+    np.testing.assert_allclose(rgb_f[H // 2 + 2:].reshape(-1, 3), np.tile(alb_f, ((H // 2 - 2) * W, 1)), atol=1.01)
+
+
+def test_default_colour_is_shaded_from_labels_with_the_render_hues():
+    """Same scene and pose, colour render vs label shading: for each category in view, the
+    median chromaticity (r, g, b) / (r + g + b) agrees (shading only scales the albedo)."""
+    sc = parse_scenario(SCENE)
+    frames = {}
+    for mode in ("shaded_labels", "render"):
+        dut = MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=W, height=H, color_mode=mode)))
+        context = dut.CreateDefaultContext()
+        SetInitialPose(dut, context, [0.5, -0.5], 0.9)
+        Simulator(dut, context).Initialize()
+        frames[mode] = dut.GetOutputPort("rgbd").Eval(context)
+        assert ("color_image" in [dut.GetSubsystemByName("rgbd_packer").get_input_port(i).get_name()
+                                  for i in range(dut.GetSubsystemByName("rgbd_packer").num_input_ports())]) == (mode == "render")
+    shaded, render = frames["shaded_labels"], frames["render"]
+    np.testing.assert_array_equal(shaded.labels, render.labels)
+    np.testing.assert_array_equal(shaded.depth, render.depth)
+    seen = 0
+    for cat in (CABINET, SOFA, categories.WALL, categories.FLOOR):
+        mask = (shaded.labels == cat) & (render.rgb.astype(int).sum(-1) > 60)  # lit in the render
+        if mask.sum() < 30:
+            continue
+        seen += 1
+        chroma = [np.median(f.rgb[mask].astype(float) / f.rgb[mask].astype(float).sum(-1, keepdims=True), 0)
+                  for f in (shaded, render)]
+        np.testing.assert_allclose(chroma[0], chroma[1], atol=0.03, err_msg=categories.by_id(cat).name)
+    assert seen >= 3
+
+
+def test_unknown_colour_mode_is_refused():
+    with pytest.raises(ValueError, match="color_mode"):
+        MakeNavigationStation(parse_scenario(SCENE), config=StationConfig(sensor=SensorConfig(width=W, height=H, color_mode="vtk")))
