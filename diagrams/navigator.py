@@ -23,7 +23,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from systems.instruction import NavigationTask, parse_instruction
 from systems.language_prior import LanguagePrior
-from systems.local_planner import LocalPlannerConfig
+from systems.local_planner import LocalPlannerConfig, reachable_clearance
 from systems.local_planner_system import LocalPlanner
 from systems.mapper_system import Mapper
 from systems.mapping import MapperConfig
@@ -72,7 +72,8 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     mapper_cfg = dataclasses.replace(config.mapper, target_category=task.target_name)
     mapper = builder.AddNamedSystem(f"{name}_mapper", Mapper(mapper_cfg, segmenter))
     vm = builder.AddNamedSystem(f"{name}_value_map", ObservationValueMapSystem(
-        dataclasses.replace(config.value_map, robot_radius=go2.planning_radius), rel,
+        dataclasses.replace(config.value_map, robot_radius=reachable_clearance(
+            go2.planning_radius, config.mapper.grid_resolution, config.planner)), rel,
         history_period=config.navigator.decision_period))
     sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(config.navigator))
     planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(config.planner, go2))

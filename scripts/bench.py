@@ -46,8 +46,8 @@ def timeit(fn, repeat: int = 20, warmup: int = 2, key: str = ""):
 
 def bench_value_map(repeat: int = 20) -> list[dict]:
     from systems.types import FREE, OccupancyMap
-    from systems.value_map import (ValueMapParams, make_candidates, observation_value_map, reachable_mask,
-                                   traversable_mask)
+    from systems.value_map import (ValueMapParams, bin_landmarks, make_candidates, observation_value_map,
+                                   reachable_mask, traversable_mask)
     from systems.waypoint_selector import SelectorParams, SelectorState, select_waypoint
 
     rng = np.random.default_rng(0)
@@ -61,8 +61,9 @@ def bench_value_map(repeat: int = 20) -> list[dict]:
     reach = reachable_mask(trav, occ, robot)
     frontier_xy = rng.uniform(-7, 7, (20, 2))
     cand = make_candidates(occ, reach, robot, frontier_xy, params)
-    lm_xy = rng.uniform(-7, 7, (1500, 2))
-    lm_w = rng.uniform(0, 1, 1500)
+    # Landmark cells as the navigator makes them (bin_landmarks: 0.25 m cells, lattice centres).
+    lm_xy, lm_w, _ = bin_landmarks(rng.uniform(-7, 7, (2000, 2)), rng.integers(1, 4, 2000),
+                                   np.array([0.0, 0.3, 0.6, 1.0]), params.landmark_cell)
     hist = rng.uniform(-3, 3, (200, 2))
 
     def vm_only():
@@ -82,7 +83,7 @@ def bench_value_map(repeat: int = 20) -> list[dict]:
 
     rows = []
     med, p90 = timeit(full, repeat, key="vm")
-    rows.append(dict(name=f"value map + selection ({len(cand.xy)} candidates, 1500 landmark cells)",
+    rows.append(dict(name=f"value map + selection ({len(cand.xy)} candidates, {len(lm_xy)} landmark cells)",
                      median_s=med, p90_s=p90, target_s=0.010, cpu_median_s=LAST_CPU["vm"]))
     med, p90 = timeit(masks, repeat, key="masks")
     rows.append(dict(name="candidate generation (inflation + reachability on 800x800 grid)",

@@ -312,6 +312,17 @@ def clearance_margins(resolution: float, config: LocalPlannerConfig) -> tuple[fl
     return m_plan, m_look
 
 
+def reachable_clearance(planning_radius: float, resolution: float, config: LocalPlannerConfig) -> float:
+    """Clearance (m, from a cell centre to the nearest obstacle cell *centre*) that a cell needs
+    so that the planner can stand on it: the planner blocks centres closer than
+    planning_radius + m_plan to an obstacle *square*, which is at most res / sqrt(2) nearer than
+    its centre. The value map uses it for P_t, so every candidate and target goal it hands the
+    planner is one the planner can reach (with the bare planning radius, target goals inside
+    the planner's margin were snapped back and the base could stop just beyond stop distance).
+    """
+    return float(planning_radius + clearance_margins(resolution, config)[0] + resolution / _SQRT2)
+
+
 # ----------------------------------------------------------------------------------------------
 # Path planning
 # ----------------------------------------------------------------------------------------------

@@ -331,7 +331,7 @@ class MapperState:
     def __deepcopy__(self, memo):
         # VoxelMap, GridState and Detection are frozen with read-only arrays: sharing is a copy.
         return MapperState(voxels=self.voxels, grid=self.grid, detections=tuple(self.detections),
-                           stats=copy.deepcopy(self.stats, memo), last_timestamp=self.last_timestamp,
+                           stats=dataclasses.replace(self.stats, faults=dict(self.stats.faults)), last_timestamp=self.last_timestamp,
                            last_X_WC=None if self.last_X_WC is None else self.last_X_WC.copy(),
                            next_track_id=self.next_track_id, frame_index=self.frame_index)
 

@@ -10,6 +10,7 @@ context); the selector is the only stage with a decision clock (2 Hz periodic up
 pulls the others. Persistent state (trajectory history, selector hysteresis) lives in the Context.
 """
 
+import copy
 import dataclasses
 import math
 
@@ -279,6 +280,13 @@ class NavigatorState:
     hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
     reached_goals: tuple = ()  # exploration waypoints reached so far (bounded); not chosen again
     first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
+
+    def __deepcopy__(self, memo):
+        # Drake clones abstract state on every update. navigator_step is functional
+        # (dataclasses.replace, then top-level assignments only; nested values are never
+        # mutated in place), so a shallow copy is a faithful clone, and it does not copy the
+        # last value map / FAVM arrays each time.
+        return copy.copy(self)
 
 
 @dataclasses.dataclass(kw_only=True)

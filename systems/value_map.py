@@ -53,7 +53,9 @@ class ValueMapParams:
     lattice_spacing: float = 0.5  # m, spacing of the lattice of candidate waypoints
     candidate_radius: float = 6.0  # m, candidates within this distance of the robot
     max_candidates: int = 600  # cap (nearest first) to bound the cost of one decision
-    robot_radius: float = 0.35  # m, inflation for "navigable"
+    # m, clearance (cell centre to obstacle cell centre) for "navigable"; the navigator diagram
+    # sets it to local_planner.reachable_clearance (0.435 m for the Go2): what the planner reaches.
+    robot_radius: float = 0.35
     frontier_snap: float = 1.0  # m, frontier centroids snap to a reachable cell this close
     w_act: float = 1.0  # weight of N(m_act) in the sum
     w_sem: float = 1.0  # weight of N(m_sem)
@@ -75,45 +77,81 @@ class Candidates:
     distance: np.ndarray  # (P,) straight-line distance from the robot (m)
 
 
+def _bbox(mask: np.ndarray, pad: int) -> tuple[slice, slice] | None:
+    """Row and column slices of the bounding box of ``mask``, grown by ``pad`` cells (clipped);
+    None if the mask is empty."""
+    rows = np.flatnonzero(mask.any(1))
+    if len(rows) == 0:
+        return None
+    cols = np.flatnonzero(mask.any(0))
+    return (slice(max(0, rows[0] - pad), min(mask.shape[0], rows[-1] + pad + 1)),
+            slice(max(0, cols[0] - pad), min(mask.shape[1], cols[-1] + pad + 1)))
+
+
 def traversable_mask(occ: OccupancyMap, robot_radius: float, visited_xy: np.ndarray | None = None,
                      visited_radius: float = 0.35) -> np.ndarray:
     """Cells where the base centre may be: observed FREE (or driven over), clear of obstacles by
-    the robot radius. Unknown space is never traversable here."""
-    free = occ.cells == FREE
+    the robot radius. Unknown space is never traversable here.
+
+    Computed on the bounding box of the observed and driven-over cells only (everything outside
+    is UNKNOWN: never traversable, and no obstacle): the same mask as on the whole grid at a
+    fraction of the cost (the grid is 40 m x 40 m, the observed part a few rooms).
+    """
+    shape = occ.cells.shape
+    stamp = None
     if visited_xy is not None and len(visited_xy):
         # The robot's own footprint was free wherever it has stood (the camera never sees it).
         r, c = occ.world_to_cell(np.asarray(visited_xy, float).reshape(-1, 2))
         ok = occ.in_bounds(r, c)
-        stamp = np.zeros(occ.cells.shape, np.uint8)
+        stamp = np.zeros(shape, np.uint8)
         rad = max(1, int(round(visited_radius / occ.resolution)))
         for rr, cc in zip(r[ok], c[ok]):
             cv2.circle(stamp, (int(cc), int(rr)), rad, 1, thickness=-1)
-        free = free | ((stamp > 0) & (occ.cells != OCCUPIED) & (occ.cells != NEGATIVE))
-    obstacle = ((occ.cells == OCCUPIED) | (occ.cells == NEGATIVE)).astype(np.uint8)
+    known = occ.cells != UNKNOWN
+    box = _bbox(known if stamp is None else known | (stamp > 0), 2)
+    out = np.zeros(shape, bool)
+    if box is None:
+        return out
+    cells = occ.cells[box]
+    free = cells == FREE
+    if stamp is not None:
+        free |= (stamp[box] > 0) & (cells != OCCUPIED) & (cells != NEGATIVE)
+    obstacle = ((cells == OCCUPIED) | (cells == NEGATIVE)).astype(np.uint8)
     if obstacle.any():
+        # Outside the box there are no obstacles; the padding keeps the box edge exact.
         dist = cv2.distanceTransform(1 - obstacle, cv2.DIST_L2, 5) * occ.resolution
-        return free & (dist > robot_radius)
-    return free
+        free &= dist > robot_radius
+    out[box] = free
+    return out
 
 
 def reachable_mask(trav: np.ndarray, occ: OccupancyMap, robot_xy) -> np.ndarray:
     """The connected component of traversable cells that contains (or is nearest to) the robot."""
-    n, lab = cv2.connectedComponents(trav.astype(np.uint8), connectivity=8)
     r, c = occ.world_to_cell(np.asarray(robot_xy, float))
+    out = np.zeros_like(trav, dtype=bool)
     if not occ.in_bounds(r, c):
-        return np.zeros_like(trav)
-    if lab[r, c] == 0:
+        return out
+    box = _bbox(trav, 1)
+    if box is None:
+        return out
+    n, lab = cv2.connectedComponents(trav[box].astype(np.uint8), connectivity=8)
+    r0, c0 = box[0].start, box[1].start
+    rb, cb = r - r0, c - c0
+    inside = 0 <= rb < lab.shape[0] and 0 <= cb < lab.shape[1]
+    if not inside or lab[rb, cb] == 0:
         # Robot cell not traversable (e.g. hugging an obstacle): take the nearest component.
         w = int(round(1.0 / occ.resolution))
-        r0, r1 = max(0, r - w), min(trav.shape[0], r + w + 1)
-        c0, c1 = max(0, c - w), min(trav.shape[1], c + w + 1)
-        win = lab[r0:r1, c0:c1]
+        lo_r, hi_r = max(0, rb - w), min(lab.shape[0], rb + w + 1)
+        lo_c, hi_c = max(0, cb - w), min(lab.shape[1], cb + w + 1)
+        win = lab[lo_r:hi_r, lo_c:hi_c] if lo_r < hi_r and lo_c < hi_c else np.zeros((0, 0), lab.dtype)
         if not (win > 0).any():
-            return np.zeros_like(trav)
+            return out
         rr, cc = np.nonzero(win > 0)
-        k = np.argmin((rr + r0 - r) ** 2 + (cc + c0 - c) ** 2)
-        return lab == win[rr[k], cc[k]]
-    return lab == lab[r, c]
+        k = np.argmin((rr + lo_r - rb) ** 2 + (cc + lo_c - cb) ** 2)
+        out[box] = lab == win[rr[k], cc[k]]
+        return out
+    out[box] = lab == lab[rb, cb]
+    return out
 
 
 def _snap_to_mask(mask: np.ndarray, occ: OccupancyMap, xy: np.ndarray, radius: float) -> np.ndarray | None:
@@ -168,9 +206,27 @@ def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier
 
 
 def _gauss_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
+    """sum_k w_k exp(-|p_i - q_k|^2 / (2 sigma^2)) for every p_i.
+
+    The Gaussian is separable, exp(-dx^2 / 2s^2) exp(-dy^2 / 2s^2), so when the q share few
+    distinct x and y values (landmark cells from :func:`bin_landmarks` lie on a lattice) the sum
+    is Ex @ W * Ey, with W the weight grid over the distinct (x, y) pairs: exact, and for 500
+    candidates x 1500 landmark cells ~20x cheaper than the P x M exponentials of the dense form.
+    """
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p))
-    return np.exp(-pairwise_sq_dist(p, q) / (2 * sigma * sigma)) @ w
+    s2 = 2.0 * sigma * sigma
+    ux, ix = np.unique(q[:, 0], return_inverse=True)
+    uy, iy = np.unique(q[:, 1], return_inverse=True)
+    nx, ny = len(ux), len(uy)
+    # Cost model in units of one exp: separable P (nx + ny) exps + P nx ny multiply-adds
+    # (~1/10 of an exp each); dense P M exps.
+    if 10 * (nx + ny) + nx * ny < 10 * len(q):
+        W = np.bincount(ix * ny + iy, weights=np.asarray(w, float), minlength=nx * ny).reshape(nx, ny)
+        Ex = np.exp(-np.square(p[:, 0:1] - ux[None, :]) / s2)
+        Ey = np.exp(-np.square(p[:, 1:2] - uy[None, :]) / s2)
+        return np.einsum("ij,ij->i", Ex @ W, Ey)
+    return np.exp(-pairwise_sq_dist(p, q) / s2) @ w
 
 
 def pairwise_sq_dist(p: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from systems.types import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 from systems.value_map import (Candidates, ValueMapParams, bin_landmarks, make_candidates, normalize,
                                observation_value_map, reachable_mask, thin_history, traversable_mask)
 from systems.waypoint_selector import (SelectorParams, SelectorState, fuse_affordance, select_waypoint,
@@ -135,3 +135,56 @@ def test_no_candidates_keeps_previous_goal_and_counts():
     st, d = _decide(st, np.zeros((0, 2)), np.zeros(0))
     assert d.reason == "no candidates" and st.no_candidate_decisions == 1
     assert np.allclose(d.goal_xy, [1, 1])
+
+
+def test_gaussian_sums_on_lattice_and_scattered_points_match_the_dense_form():
+    from systems.value_map import _gauss_sum, pairwise_sq_dist
+
+    rng = np.random.default_rng(3)
+    p = rng.uniform(-6, 6, (300, 2))
+    lattice, w_l, _ = bin_landmarks(rng.uniform(-7, 7, (3000, 2)), rng.integers(1, 3, 3000),
+                                    np.array([0.0, 0.4, 1.0]), 0.25)  # separable path
+    scattered, w_s = rng.uniform(-7, 7, (50, 2)), rng.uniform(0, 1, 50)  # dense path
+    for q, w in ((lattice, w_l), (scattered, w_s), (lattice[:1], w_l[:1])):
+        dense = np.exp(-pairwise_sq_dist(p, q) / (2 * 0.8 ** 2)) @ w
+        np.testing.assert_allclose(_gauss_sum(p, q, w, 0.8), dense, rtol=1e-10, atol=1e-12)
+    # Hand value: one landmark of weight 2 at (1, 1) seen from (0, 0) with sigma 1.
+    assert _gauss_sum(np.zeros((1, 2)), np.array([[1.0, 1.0]]), np.array([2.0]), 1.0)[0] == pytest.approx(2 * math.exp(-1.0))
+
+
+def test_traversable_and_reachable_on_the_observed_box_equal_the_whole_grid_computation():
+    import cv2
+
+    from systems.value_map import reachable_mask, traversable_mask
+
+    rng = np.random.default_rng(5)
+    n = 300
+    occ = OccupancyMap(origin=(-7.5, -7.5), resolution=0.05, cells=np.zeros((n, n), np.uint8),
+                       explored=np.zeros((n, n), bool))
+    occ.cells[100:220, 80:200] = FREE
+    occ.cells[rng.integers(100, 220, 80), rng.integers(80, 200, 80)] = OCCUPIED
+    occ.cells[100, 80:200] = OCCUPIED  # a wall on the box edge
+    occ.cells[150:160, 60:70] = NEGATIVE  # a pit outside the free area
+    visited = np.array([[-3.0, -1.0], [-2.9, -1.0]])  # partly outside the observed cells
+    got = traversable_mask(occ, 0.35, visited_xy=visited)
+
+    # Reference: the whole-grid formula.
+    r, c = occ.world_to_cell(visited)
+    stamp = np.zeros((n, n), np.uint8)
+    for rr, cc in zip(r, c):
+        cv2.circle(stamp, (int(cc), int(rr)), 7, 1, thickness=-1)
+    free = (occ.cells == FREE) | ((stamp > 0) & (occ.cells != OCCUPIED) & (occ.cells != NEGATIVE))
+    obstacle = ((occ.cells == OCCUPIED) | (occ.cells == NEGATIVE)).astype(np.uint8)
+    want = free & (cv2.distanceTransform(1 - obstacle, cv2.DIST_L2, 5) * 0.05 > 0.35)
+    np.testing.assert_array_equal(got, want)
+    assert got.any()
+
+    robot = occ.cell_to_world(160, 140)
+    n_lab, lab = cv2.connectedComponents(want.astype(np.uint8), connectivity=8)
+    rr, cc = occ.world_to_cell(np.asarray(robot))
+    if lab[rr, cc]:
+        np.testing.assert_array_equal(reachable_mask(got, occ, robot), lab == lab[rr, cc])
+    empty = OccupancyMap(origin=(-7.5, -7.5), resolution=0.05, cells=np.zeros((n, n), np.uint8),
+                         explored=np.zeros((n, n), bool))
+    assert not traversable_mask(empty, 0.35).any()
+    assert not reachable_mask(np.zeros((n, n), bool), empty, robot).any()
