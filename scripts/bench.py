@@ -118,6 +118,46 @@ def bench_favm(repeat: int = 20) -> list[dict]:
                  target_s=0.020, notes="bin_fraction 0.4", cpu_median_s=LAST_CPU["favm"])]
 
 
+def enclosed_target_scenario(family: str = "apartment", seed: int = 8):
+    """A generated scene whose target instances are boxed in by walls (0.25 m around the
+    footprint): the target can never be seen or reached, so a navigator explores until
+    max_steps. Used to time full-length episodes (an episode that succeeds early times less)."""
+    import dataclasses as dc
+
+    from scenes.generator import generate
+    from scenes.scenario import Wall
+
+    sc = generate(family, seed)
+    walls = list(sc.walls)
+    for o in sc.target_objects():
+        r = 0.5 * float(np.hypot(o.size[0], o.size[1])) + 0.25
+        (x0, y0), (x1, y1) = (o.center[0] - r, o.center[1] - r), (o.center[0] + r, o.center[1] + r)
+        corners = [[x0, y0], [x1, y0], [x1, y1], [x0, y1]]
+        walls += [Wall(start=corners[k], end=corners[(k + 1) % 4], height=2.5) for k in range(4)]
+    return dc.replace(sc, name=f"{sc.name}_target_enclosed", walls=walls)
+
+
+def bench_episode(steps: int = 500, repeats: int = 1) -> list[dict]:
+    """Wall time of a full-length episode at 320x240 (issue 3: 500 steps in <= 60 s), on a scene
+    whose target is enclosed (the navigator explores all 500 steps), no_imagination variant."""
+    from evaluation.episode import EpisodeConfig, run_episode
+
+    sc = enclosed_target_scenario()
+    walls, cpus, results = [], [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        r = run_episode(sc, EpisodeConfig(variant="no_imagination", max_steps=steps, width=320, height=240))
+        walls.append(time.perf_counter() - t0)
+        cpus.append(time.process_time() - c0)
+        results.append(r)
+    r = results[-1]
+    return [dict(name=f"episode: {r['steps']} steps, 320x240, no_imagination ({sc.name})",
+                 median_s=float(np.median(walls)), p90_s=float(np.percentile(walls, 90)), target_s=60.0,
+                 cpu_median_s=float(np.median(cpus)), steps=r["steps"], outcome=r["outcome"],
+                 path_m=round(float(r["path_length_m"]), 1), sim_s=float(r["sim_time_s"]),
+                 notes="wall incl. diagram build; sensor 5 Hz, decisions 2 Hz")]
+
+
 # (module, function) pairs; modules that do not exist yet are reported as missing.
 STAGES = [
     ("bench_sim", "bench_simulation"),
@@ -131,6 +171,7 @@ STAGES = [
     ("systems.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),
     (__name__, "bench_favm"),
+    (__name__, "bench_episode"),
 ]
 
 

@@ -31,6 +31,7 @@ import dataclasses
 import numpy as np
 
 from scenes import categories
+from systems.nputil import column_max, column_min
 from systems.types import UNKNOWN, OccupancyMap
 from systems.value_map import normalize, pairwise_sq_dist
 
@@ -98,7 +99,7 @@ def classify(prims: FusedPrimitives, target_id: int, occ: OccupancyMap | None,
     img = prims.source == SOURCE_IMG
     obs = prims.source == SOURCE_OBS
     is_target = prims.labels == target_id
-    hazard_cat = np.isin(prims.labels, np.asarray(params.hazard_categories, int))
+    hazard_cat = _category_mask(prims.labels, params.hazard_categories)
     navigable = (np.abs(z) <= params.floor_z_max) & ~hazard_cat
     occupied = (z > params.obstacle_min_z) & (z < params.obstacle_max_z)
     low_clear = z < params.drop_z
@@ -119,19 +120,40 @@ def classify(prims: FusedPrimitives, target_id: int, occ: OccupancyMap | None,
 
 
 def _bin(xy: np.ndarray, w: np.ndarray, size: float) -> tuple[np.ndarray, np.ndarray]:
-    """Aggregates weighted 2D points into bins (weighted centroid per bin, summed weight)."""
+    """Aggregates weighted 2D points into bins (weighted centroid per bin, summed weight).
+
+    Bins are indexed linearly over the points' bounding box (np.bincount, no sort) unless the
+    box has more than 4M bins (then np.unique of the keys)."""
     if size <= 0 or len(xy) == 0:
         return xy, w
     key = np.floor(xy / size).astype(np.int64)
-    _, inv = np.unique(key[:, 0] * 2_000_003 + key[:, 1], return_inverse=True)
-    inv = inv.ravel()
-    n = int(inv.max()) + 1
+    lo = column_min(key)
+    span = column_max(key) - lo + 1
+    if int(span[0]) * int(span[1]) <= 4_000_000:
+        inv = (key[:, 0] - lo[0]) * int(span[1]) + (key[:, 1] - lo[1])
+        n = int(span[0]) * int(span[1])
+    else:
+        _, inv = np.unique(key[:, 0] * 2_000_003 + key[:, 1], return_inverse=True)
+        inv = inv.ravel()
+        n = int(inv.max()) + 1
     wsum = np.bincount(inv, weights=w, minlength=n)
-    ok = wsum > 0
-    cx = np.bincount(inv, weights=w * xy[:, 0], minlength=n)
-    cy = np.bincount(inv, weights=w * xy[:, 1], minlength=n)
-    # Zero-weight bins (all w = 0) carry nothing; drop them.
-    return np.stack([cx[ok] / wsum[ok], cy[ok] / wsum[ok]], -1), wsum[ok]
+    ok = wsum > 0  # empty bins and bins whose points all weigh 0 carry nothing: dropped
+    cx = np.bincount(inv, weights=w * xy[:, 0], minlength=n)[ok]
+    cy = np.bincount(inv, weights=w * xy[:, 1], minlength=n)[ok]
+    wsum = wsum[ok]
+    return np.stack([cx / wsum, cy / wsum], -1), wsum
+
+
+def _category_mask(labels: np.ndarray, categories_) -> np.ndarray:
+    """labels ∈ categories_ via a lookup table (np.isin sorts; this runs on the whole map)."""
+    cats = np.asarray(categories_, int).reshape(-1)
+    labels = np.asarray(labels)
+    if len(cats) == 0 or len(labels) == 0:
+        return np.zeros(len(labels), bool)
+    top = int(max(cats.max(), labels.max())) + 1
+    lut = np.zeros(top, bool)
+    lut[cats[cats >= 0]] = True
+    return lut[np.clip(labels, 0, top - 1)] & (labels >= 0)
 
 
 def _kernel_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float, cutoff: float | None = None) -> np.ndarray:
@@ -144,18 +166,26 @@ def _kernel_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float, cutof
     return k @ w
 
 
-def segment_sq_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def segment_sq_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray, dtype=np.float64) -> np.ndarray:
     """d_path²: squared distance from points q (M, 2) to the segments a → b[i] (P, 2); (P, M).
 
     With u = b − a, v = q − a and t = clip(u·v / |u|², 0, 1): d² = |v|² − 2t(u·v) + t²|u|²,
-    computed with one matrix product (no (P, M, 2) temporaries)."""
-    u = np.asarray(b, float) - a  # (P, 2)
-    v = np.asarray(q, float) - a  # (M, 2)
-    L2 = (u * u).sum(1)[:, None]  # (P, 1)
+    computed with one matrix product and in-place updates (no (P, M, 2) temporaries; this is
+    the FAVM's largest array)."""
+    a = np.asarray(a, float)
+    u = (np.asarray(b, float) - a).astype(dtype)  # (P, 2)
+    v = (np.asarray(q, float) - a).astype(dtype)  # (M, 2)
+    L2 = (u * u).sum(1)  # (P,)
+    inv = np.where(L2 > 1e-12, 1.0 / np.maximum(L2, 1e-12), 0.0).astype(dtype)[:, None]  # degenerate: t = 0
     dot = u @ v.T  # (P, M)
-    t = np.clip(np.where(L2 > 1e-12, dot / np.maximum(L2, 1e-12), 0.0), 0.0, 1.0)
-    d2 = (v * v).sum(1)[None, :] + t * (t * L2 - 2.0 * dot)
-    return np.maximum(d2, 0.0)
+    t = dot * inv
+    np.clip(t, 0.0, 1.0, out=t)
+    d2 = t * L2[:, None]
+    dot *= 2.0
+    d2 -= dot
+    d2 *= t
+    d2 += (v * v).sum(1)[None, :]
+    return np.maximum(d2, 0.0, out=d2)
 
 
 def segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -166,8 +196,10 @@ def segment_distance(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _path_kernel_sum(robot_xy, p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p))
-    d2 = segment_sq_distance(q, np.asarray(robot_xy, float), p)
-    return np.exp(-d2 / (2 * sigma * sigma)) @ w
+    # float32: the (P, M) pass is memory-bound and the kernel needs no more than ~1e-7 relative.
+    d2 = segment_sq_distance(q, np.asarray(robot_xy, float), p, dtype=np.float32)
+    d2 *= np.float32(-1.0 / (2 * sigma * sigma))
+    return (np.exp(d2, out=d2) @ np.asarray(w, np.float32)).astype(float)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -236,7 +268,12 @@ def support_counts(candidates_xy: np.ndarray, prims: FusedPrimitives, sets: Prim
     if len(q) == 0 or len(p) == 0:
         return np.zeros(len(p), int)
     qb, nb = _bin(q, np.ones(len(q)), bin_size)
-    return np.rint((pairwise_sq_dist(p, qb) <= r * r) @ nb).astype(int)
+    # float32 on coordinates centred on the candidates (no cancellation at world offsets): the
+    # (P, M) indicator is the cost here.
+    o = p.mean(0)
+    d2 = pairwise_sq_dist((p - o).astype(np.float32), (qb - o).astype(np.float32))
+    inside = (d2 <= np.float32(r * r)).astype(np.float32)
+    return np.rint(inside @ nb.astype(np.float32)).astype(int)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -260,7 +297,7 @@ def compute_favm(candidates_xy: np.ndarray, robot_xy, prims: FusedPrimitives, ta
     # other observed primitives matter only for the support |N_r(p)|. Selecting first keeps the
     # per-primitive work proportional to G_img, not to the whole map.
     z = prims.means[:, 2] if len(prims) else np.zeros(0)
-    hazard_cat = np.isin(prims.labels, np.asarray(params.hazard_categories, int))
+    hazard_cat = _category_mask(prims.labels, params.hazard_categories)
     nav_all = (np.abs(z) <= params.floor_z_max) & ~hazard_cat
     keep = (prims.source == SOURCE_IMG) | (prims.labels == target_id)
     sub = FusedPrimitives(means=prims.means[keep], labels=prims.labels[keep], confidences=prims.confidences[keep],

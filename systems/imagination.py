@@ -46,6 +46,7 @@ import numpy as np
 from scenes import categories
 from systems.gaussians import (SOURCE_IMG, SOURCE_OBS, Gaussians, concat_gaussians, field_names,
                                gaussians_problems, select_gaussians)
+from systems.nputil import column_max, column_min
 from systems.types import RgbdFrame
 from systems.world_models.base import ImaginationRequest, ImaginedScene, X_WhatC_from_world
 
@@ -725,8 +726,8 @@ def fuse(g_obs: Gaussians, futures: list, config: ImaginationConfig):
     obs_pos = np.zeros(0, np.int64)
     if len(g_obs):
         # Horizontal bounding box of the imagined voxels (± one voxel).
-        lo = g_img.means[:, :2].min(0) - v
-        hi = g_img.means[:, :2].max(0) + v
+        lo = column_min(g_img.means[:, :2]) - v
+        hi = column_max(g_img.means[:, :2]) + v
         m = g_obs.means
         x, y = np.ascontiguousarray(m[:, 0]), np.ascontiguousarray(m[:, 1])  # contiguous columns compare fastest
         cand = np.nonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))[0]

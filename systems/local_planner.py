@@ -54,6 +54,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from systems.go2_params import Go2Params, load_go2_params
+from systems.nputil import column_max, column_min
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 
 STATUSES = ("tracking", "reached", "unreachable", "blocked", "fault", "idle")
@@ -215,8 +216,8 @@ def _hazard_squares(view: MapView, points: np.ndarray,
     the points' bounding box grown by ``reach``."""
     res = view.resolution
     H, W = view.shape
-    lo = np.floor((points.min(axis=0) - reach - view.origin) / res).astype(int)
-    hi = np.floor((points.max(axis=0) + reach - view.origin) / res).astype(int) + 1
+    lo = np.floor((column_min(points) - reach - view.origin) / res).astype(int)
+    hi = np.floor((column_max(points) + reach - view.origin) / res).astype(int) + 1
     c0, r0, c1, r1 = int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
     if r0 >= 0 and c0 >= 0 and r1 <= H and c1 <= W:
         rr, cc = np.nonzero(view.hazard[r0:r1, c0:c1])

@@ -33,6 +33,7 @@ from scipy import ndimage
 
 from scenes import categories
 from systems.gaussians import SOURCE_OBS, Gaussians
+from systems.nputil import column_max, column_min
 from systems.segmentation import GroundTruthSegmenter
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap, RgbdFrame
 
@@ -983,9 +984,9 @@ def cluster_points_xy(points: np.ndarray, cell: float, min_points: int) -> list[
     if len(points) == 0:
         return []
     ij = np.floor(points[:, :2] / cell).astype(np.int64)
-    lo = ij.min(0)
+    lo = column_min(ij)
     ij -= lo
-    span = ij.max(0) + 1
+    span = column_max(ij) + 1
     if span[0] * span[1] > 4_000_000:  # absurdly spread points: coarsen rather than allocate
         return cluster_points_xy(points, cell * 4, min_points)
     img = np.zeros(tuple(span), bool)

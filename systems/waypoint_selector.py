@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from systems.nputil import column_max, column_min
 from systems.types import OccupancyMap
 
 
@@ -73,8 +74,8 @@ def _nearest_in_mask(mask: np.ndarray, occ: OccupancyMap, points_xy: np.ndarray,
     pts = np.asarray(points_xy, float).reshape(-1, 2)
     if len(pts) == 0:
         return None
-    lo = pts.min(0) - radius
-    hi = pts.max(0) + radius
+    lo = column_min(pts) - radius
+    hi = column_max(pts) + radius
     r0, c0 = occ.world_to_cell(lo)
     r1, c1 = occ.world_to_cell(hi)
     r0, c0 = max(0, int(r0)), max(0, int(c0))

@@ -75,7 +75,7 @@ def test_risk_term_uses_distance_to_the_path_segment():
     expect0 = 0.8 * _g(0.09, r) + 0.2 * _g(pit_to_seg0 ** 2, r) + 0.5 * 0.8 * _g(pit_to_seg0 ** 2, r)
     expect1 = (0.8 * _g(d_a[1, 0] ** 2, r) + 0.2 * _g(pit_to_seg1 ** 2, r)
                + 0.5 * 0.8 * _g(pit_to_seg1 ** 2, r))
-    assert R == pytest.approx([expect0, expect1], rel=1e-9)
+    assert R == pytest.approx([expect0, expect1], rel=1e-6)  # the path kernel runs in float32
     # m_FA = N(α_S S + α_E E − α_R R): with only R active the riskier candidate scores lowest.
     assert res.terms.m_fa[0] == 0.0 and res.terms.m_fa[1] > 0.99
 

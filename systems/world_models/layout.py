@@ -67,6 +67,7 @@ import scipy.ndimage
 
 from scenes import categories
 from systems.gaussians import SOURCE_IMG, make_gaussians
+from systems.nputil import column_max, column_min
 from systems.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
 
 WHAT = "layout: geometric layout prior (floor/wall planes, extruded occluder), not a generative model"
@@ -437,8 +438,8 @@ def select_occluder(ab: np.ndarray, hh: np.ndarray, labels: np.ndarray, cand: np
         return None
     c = cfg.occluder_cell
     ij = np.floor(ab[idx] / c).astype(np.int64)
-    ij -= ij.min(axis=0)
-    shape = tuple(ij.max(axis=0) + 1)
+    ij -= column_min(ij)
+    shape = tuple(column_max(ij) + 1)
     flat = ij[:, 0] * shape[1] + ij[:, 1]
     counts = np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape)
     occ = counts >= 2
@@ -986,8 +987,8 @@ def _place_hypothesis(Pc, rhc, T, size, up, floor, B, walls, obs, occ_img, cfg, 
 def _merge_ensemble(means, colors, labels, conf, radii, kind, smp, S, voxel):
     """Merges samples per (voxel, label); confidence *= fraction of samples occupying the voxel."""
     vk = np.floor(means / voxel).astype(np.int64)
-    vk -= vk.min(axis=0)
-    dims = vk.max(axis=0) + 1
+    vk -= column_min(vk)
+    dims = column_max(vk) + 1
     vid = (vk[:, 0] * dims[1] + vk[:, 1]) * dims[2] + vk[:, 2]
     # Occupancy agreement per voxel: distinct samples / S.
     vu, vinv = np.unique(vid, return_inverse=True)
