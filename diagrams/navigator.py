@@ -106,6 +106,8 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
         builder.Connect(mapper.GetOutputPort("occupancy"), imag.GetInputPort("occupancy"))
         builder.Connect(mapper.GetOutputPort("detections"), imag.GetInputPort("detections"))
         builder.Connect(imag.GetOutputPort("imagined_future"), favm.GetInputPort("imagined_future"))
+        # P_t over the fused map: imagined navigable floor adds candidates (paper Eq. 6: g in G_nav).
+        builder.Connect(imag.GetOutputPort("imagined_future"), vm.GetInputPort("imagined_future"))
         builder.Connect(imag.GetOutputPort("hold"), sel.GetInputPort("hold"))
         builder.Connect(vm.GetOutputPort("value_map"), favm.GetInputPort("value_map"))
         builder.Connect(mapper.GetOutputPort("gaussians_obs"), favm.GetInputPort("gaussians_obs"))

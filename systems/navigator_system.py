@@ -25,7 +25,8 @@ from systems.gaussians import Gaussians
 from systems.language_prior import LanguagePrior
 from systems.local_planner import NavigationGoal
 from systems.types import OccupancyMap
-from systems.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks,
+from systems.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks, imagined_candidates,
+                               with_imagined,
                                make_candidates, observation_value_map, reachable_mask, thin_history,
                                traversable_mask)
 from systems.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
@@ -72,7 +73,10 @@ def landmark_relevance_by_label(prior: LanguagePrior, target_id: int, instructio
 
 def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontiers: list, g_obs: Gaussians | None,
                       history_xy: np.ndarray, rel_by_label: np.ndarray, params: ValueMapParams,
-                      direction_hint: np.ndarray | None = None) -> ValueMapOutput:
+                      direction_hint: np.ndarray | None = None, imagined: "ImaginedFuture | None" = None,
+                      now: float = 0.0) -> ValueMapOutput:
+    """m̄ over P_t. With a valid, recent ``imagined`` future (FAVM variants), P_t also holds the
+    imagined navigable lattice points (value_map.imagined_candidates)."""
     robot_xy, yaw = pose2_from_X_WB(X_WB)
     if occ is None or occ.cells.size == 0:
         return ValueMapOutput(robot_xy=robot_xy, robot_yaw=yaw, reason="no map yet")
@@ -89,6 +93,12 @@ def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontie
         keep = d > params.robot_radius + 0.1
         f_xy, f_size = f_xy[keep], f_size[keep]
     cand = make_candidates(occ, reach, robot_xy, f_xy, params)
+    if (params.imagined_candidates and imagined is not None and imagined.valid
+            and now - imagined.created_time <= params.imagined_max_age_s):
+        g = imagined.gaussians
+        extra = imagined_candidates(occ, reach, robot_xy, g.means, g.labels, g.confidences, params,
+                                    hazard_categories=(categories.PIT, categories.CLUTTER))
+        cand = with_imagined(cand, extra, robot_xy)
     if g_obs is not None and len(g_obs):
         lm_xy, lm_w, _ = bin_landmarks(g_obs.means[:, :2], g_obs.labels, rel_by_label, params.landmark_cell)
     else:
@@ -111,7 +121,8 @@ class ObservationValueMapSystem(LeafSystem):
     """m̄ over the candidates P_t (paper Appendix D).
 
     Input ports: X_WB (RigidTransform), occupancy (OccupancyMap), frontiers (list[Frontier]),
-      gaussians_obs (Gaussians)
+      gaussians_obs (Gaussians), imagined_future (ImaginedFuture; optional: unconnected in the
+      observation-only variants, connected = imagined candidates join P_t)
     Output ports: value_map (ValueMapOutput)
     State: the thinned trajectory history (for m_traj), appended at `history_period`.
     """
@@ -126,6 +137,8 @@ class ObservationValueMapSystem(LeafSystem):
         self._occ = self.DeclareAbstractInputPort("occupancy", AbstractValue.Make(OccupancyMap()))
         self._frontiers = self.DeclareAbstractInputPort("frontiers", AbstractValue.Make([]))
         self._g_obs = self.DeclareAbstractInputPort("gaussians_obs", AbstractValue.Make(Gaussians()))
+        # Optional (FAVM variants): imagined navigable floor adds candidates to P_t.
+        self._future = self.DeclareAbstractInputPort("imagined_future", AbstractValue.Make(ImaginedFuture()))
         self._history = self.DeclareAbstractState(AbstractValue.Make(History()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(history_period, 0.0, self._update_history)
         self.DeclareAbstractOutputPort("value_map", lambda: AbstractValue.Make(ValueMapOutput()), self._calc,
@@ -143,9 +156,10 @@ class ObservationValueMapSystem(LeafSystem):
     def _calc(self, context: Context, output: AbstractValue) -> None:
         h = context.get_abstract_state(int(self._history)).get_value()
         occ = self._occ.Eval(context)
+        future = self._future.Eval(context) if self._future.HasValue(context) else None
         out = compute_value_map(occ=occ, X_WB=self._X_WB.Eval(context), frontiers=self._frontiers.Eval(context),
                                 g_obs=self._g_obs.Eval(context), history_xy=h.xy, rel_by_label=self._rel,
-                                params=self._params)
+                                params=self._params, imagined=future, now=context.get_time())
         output.set_value(out)
 
 

@@ -68,6 +68,20 @@ class ValueMapParams:
     sigma_traj: float = 0.75  # m, revisit kernel width
     history_stride: float = 0.25  # m, history points closer than this are merged
     instruction_landmark_rel: float = 1.0  # relevance given to landmarks named in the instruction
+    # Imagined candidates (used only when an imagined future is connected, i.e. the FAVM
+    # variants). The paper evaluates m_aff on g in G_nav of the *fused* map, so P_t also holds
+    # lattice points in UNKNOWN space that the imagined future says are navigable floor: a
+    # waypoint behind an occluder can be chosen before it is seen (never on an observed
+    # occupied or hazard cell; the planner only executes motion through observed free space).
+    imagined_candidates: bool = True
+    imagined_support_radius: float = 0.3  # m, imagined floor primitives counted around a lattice point
+    imagined_min_support: int = 3  # that many (confident) imagined floor primitives make it navigable
+    imagined_min_confidence: float = 0.3  # c_g below this does not count as support
+    imagined_link_radius: float = 2.0  # m, must lie this close to a reachable observed cell
+    imagined_floor_z: float = 0.06  # m, |z| below this: imagined floor (FavmParams.floor_z_max)
+    imagined_obstacle_z: tuple = (0.06, 0.45)  # m, imagined primitives in this band block a point
+    imagined_max_candidates: int = 150  # nearest first; bounds the FAVM's cost
+    imagined_max_age_s: float = 30.0  # s, an older future adds no candidates (FavmSystemParams.max_age_s)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -75,6 +89,12 @@ class Candidates:
     xy: np.ndarray  # (P, 2) world xy
     is_frontier: np.ndarray  # (P,) bool
     distance: np.ndarray  # (P,) straight-line distance from the robot (m)
+    # (P,) bool: a lattice point on imagined navigable floor in UNKNOWN space (see
+    # imagined_candidates); None = none of them (observation-only P_t).
+    is_imagined: np.ndarray | None = None
+
+    def imagined_mask(self) -> np.ndarray:
+        return np.zeros(len(self.xy), bool) if self.is_imagined is None else np.asarray(self.is_imagined, bool)
 
 
 def _bbox(mask: np.ndarray, pad: int) -> tuple[slice, slice] | None:
@@ -203,6 +223,81 @@ def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier
         order = np.lexsort((dist, ~is_f))[:params.max_candidates]
         xy, is_f, dist = xy[order], is_f[order], dist[order]
     return Candidates(xy=xy, is_frontier=is_f, distance=dist)
+
+
+def imagined_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, img_means: np.ndarray,
+                        img_labels: np.ndarray, img_conf: np.ndarray, params: ValueMapParams,
+                        hazard_categories=()) -> np.ndarray:
+    """Lattice points (same lattice as make_candidates, within candidate_radius) that the imagined
+    future makes navigable: the cell is UNKNOWN (observed cells are the observation map's), at
+    least ``imagined_min_support`` imagined floor primitives (|z| <= imagined_floor_z, confidence
+    >= imagined_min_confidence, not a hazard category) lie within imagined_support_radius, no
+    imagined obstacle (z in imagined_obstacle_z, or a hazard category) lies within robot_radius,
+    no observed OCCUPIED / NEGATIVE cell lies within robot_radius, and a reachable observed cell
+    lies within imagined_link_radius. Returns (K, 2), nearest first, K <= imagined_max_candidates.
+    """
+    from scipy.spatial import cKDTree  # noqa: PLC0415 - only the FAVM variants need it
+
+    robot_xy = np.asarray(robot_xy, float)
+    means = np.asarray(img_means, float).reshape(-1, 3)
+    if len(means) == 0 or not reachable.any():
+        return np.zeros((0, 2))
+    labels = np.asarray(img_labels).reshape(-1)
+    conf = np.asarray(img_conf, float).reshape(-1)
+    hazard = np.isin(labels, np.asarray(hazard_categories, int))
+    z = means[:, 2]
+    floor = (np.abs(z) <= params.imagined_floor_z) & (conf >= params.imagined_min_confidence) & ~hazard
+    blocked = ((z > params.imagined_obstacle_z[0]) & (z < params.imagined_obstacle_z[1])) | hazard
+    if not floor.any():
+        return np.zeros((0, 2))
+    s, R = params.lattice_spacing, params.candidate_radius
+    gx = np.arange(math.floor((robot_xy[0] - R) / s), math.ceil((robot_xy[0] + R) / s) + 1) * s
+    gy = np.arange(math.floor((robot_xy[1] - R) / s), math.ceil((robot_xy[1] + R) / s) + 1) * s
+    X, Y = np.meshgrid(gx, gy)
+    pts = np.stack([X.ravel(), Y.ravel()], -1)
+    pts = pts[np.linalg.norm(pts - robot_xy, axis=1) <= R]
+    r, c = occ.world_to_cell(pts)
+    ok = occ.in_bounds(r, c)
+    pts, r, c = pts[ok], r[ok], c[ok]
+    unknown = occ.cells[r, c] == UNKNOWN
+    pts, r, c = pts[unknown], r[unknown], c[unknown]
+    if len(pts) == 0:
+        return np.zeros((0, 2))
+    support = cKDTree(means[floor, :2]).query_ball_point(pts, params.imagined_support_radius, return_length=True)
+    keep = np.asarray(support) >= params.imagined_min_support
+    if blocked.any() and keep.any():
+        near_obstacle = cKDTree(means[blocked, :2]).query_ball_point(pts[keep], params.robot_radius,
+                                                                      return_length=True)
+        idx = np.flatnonzero(keep)
+        keep[idx[np.asarray(near_obstacle) > 0]] = False
+    pts, r, c = pts[keep], r[keep], c[keep]
+    out = []
+    w_obs = int(math.ceil(params.robot_radius / occ.resolution))
+    w_link = int(math.ceil(params.imagined_link_radius / occ.resolution))
+    H, W = occ.cells.shape
+    for p, rr, cc in zip(pts, r, c):
+        win = occ.cells[max(0, rr - w_obs):rr + w_obs + 1, max(0, cc - w_obs):cc + w_obs + 1]
+        if np.any((win == OCCUPIED) | (win == NEGATIVE)):
+            continue
+        if not reachable[max(0, rr - w_link):min(H, rr + w_link + 1), max(0, cc - w_link):min(W, cc + w_link + 1)].any():
+            continue
+        out.append(p)
+    if not out:
+        return np.zeros((0, 2))
+    out = np.asarray(out)
+    order = np.argsort(np.linalg.norm(out - robot_xy, axis=1), kind="stable")
+    return out[order[:params.imagined_max_candidates]]
+
+
+def with_imagined(cand: Candidates, imagined_xy: np.ndarray, robot_xy) -> Candidates:
+    """P_t extended by imagined candidates (flagged is_imagined)."""
+    imagined_xy = np.asarray(imagined_xy, float).reshape(-1, 2)
+    if len(imagined_xy) == 0:
+        return cand
+    xy = np.concatenate([cand.xy, imagined_xy])
+    return Candidates(xy=xy, is_frontier=np.r_[cand.is_frontier, np.zeros(len(imagined_xy), bool)],
+                      distance=np.linalg.norm(xy - np.asarray(robot_xy, float), axis=1),
+                      is_imagined=np.r_[cand.imagined_mask(), np.ones(len(imagined_xy), bool)])
 
 
 def _gauss_sum(p: np.ndarray, q: np.ndarray, w: np.ndarray, sigma: float) -> np.ndarray:

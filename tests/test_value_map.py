@@ -188,3 +188,40 @@ def test_traversable_and_reachable_on_the_observed_box_equal_the_whole_grid_comp
                          explored=np.zeros((n, n), bool))
     assert not traversable_mask(empty, 0.35).any()
     assert not reachable_mask(np.zeros((n, n), bool), empty, robot).any()
+
+
+def test_imagined_candidates_lie_on_imagined_floor_in_unknown_space_only():
+    from systems.value_map import imagined_candidates, reachable_mask, traversable_mask, with_imagined
+
+    n = 200  # 10 m x 10 m, origin (-5, -5)
+    occ = OccupancyMap(origin=(-5.0, -5.0), resolution=0.05, cells=np.zeros((n, n), np.uint8),
+                       explored=np.zeros((n, n), bool))
+    occ.cells[:, :100] = FREE  # observed: x < 0
+    occ.cells[80:120, 100:104] = OCCUPIED  # an observed obstacle at x = 0..0.2, y = -1..1 (rows = y)
+    params = ValueMapParams(candidate_radius=4.0, imagined_link_radius=2.0)
+    robot = np.array([-2.0, 0.0])
+    reach = reachable_mask(traversable_mask(occ, params.robot_radius), occ, robot)
+    rng = np.random.default_rng(0)
+    # Imagined floor over x in [0, 3], y in [-3, 3]; an imagined box (z = 0.3) around (2, 2);
+    # a patch of low-confidence floor around (1, -2.5) that must not count.
+    floor = np.c_[rng.uniform(0, 3, 6000), rng.uniform(-3, 3, 6000), np.zeros(6000)]
+    conf = np.full(6000, 0.8)
+    conf[np.hypot(floor[:, 0] - 1.0, floor[:, 1] + 2.5) < 0.6] = 0.1
+    box = np.c_[rng.uniform(1.8, 2.2, 300), rng.uniform(1.8, 2.2, 300), np.full(300, 0.3)]
+    means = np.r_[floor, box]
+    labels = np.zeros(len(means), int)
+    got = imagined_candidates(occ, reach, robot, means, labels, np.r_[conf, np.full(300, 0.8)], params)
+    assert len(got) > 5
+    r, c = occ.world_to_cell(got)
+    assert np.all(occ.cells[r, c] == UNKNOWN)  # never on observed cells
+    assert np.all(got[:, 0] >= 0) and np.all(got[:, 0] <= 2.0 + 1e-9)  # link radius from x < 0
+    assert np.all(np.hypot(got[:, 0] - 2.0, got[:, 1] - 2.0) > 0.2 + params.robot_radius - 0.05)  # box
+    assert not np.any(np.hypot(got[:, 0] - 1.0, got[:, 1] + 2.5) < 0.2)  # low confidence: no support
+    # Clear of the observed obstacle by the robot radius (square window).
+    assert not np.any((got[:, 0] < 0.2 + params.robot_radius) & (np.abs(got[:, 1]) < 1.0 + params.robot_radius))
+    assert np.all(np.diff(np.linalg.norm(got - robot, axis=1)) >= -1e-12)  # nearest first
+    cand = with_imagined(make_candidates(occ, reach, robot, np.zeros((0, 2)), params), got, robot)
+    assert cand.imagined_mask().sum() == len(got) and not cand.is_frontier[cand.imagined_mask()].any()
+    # Nothing imagined, or no confident floor: no imagined candidates.
+    assert len(imagined_candidates(occ, reach, robot, np.zeros((0, 3)), [], [], params)) == 0
+    assert len(imagined_candidates(occ, reach, robot, means, labels, np.zeros(len(means)), params)) == 0

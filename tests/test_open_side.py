@@ -1,0 +1,23 @@
+"""Issue 5 acceptance: on the hand-made scene where the cat hides behind a sofa whose north end is
+open, `full` with the `oracle` world model sees the cat earlier than `no_imagination`.
+
+Deterministic: the oracle ray-casts the true scene and `fixed:0.1` latency is counted in
+simulated time, so the two step counts are reproducible (measured here: 56 vs 69).
+"""
+
+from pathlib import Path
+
+from evaluation.episode import EpisodeConfig, run_episode
+from scenes.scenario import load_scenario
+
+SCENE = Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa_open_side.yaml"
+
+
+def test_full_with_oracle_reveals_the_hidden_side_earlier_than_no_imagination():
+    sc = load_scenario(SCENE)
+    base = run_episode(sc, EpisodeConfig(variant="no_imagination", max_steps=100))
+    full = run_episode(sc, EpisodeConfig(variant="full", world_model="oracle", latency="fixed:0.1", max_steps=100))
+    assert base["message"] == "" and full["message"] == ""
+    assert full["first_target_sighting_step"] > 0 and base["first_target_sighting_step"] > 0
+    assert full["first_target_sighting_step"] < base["first_target_sighting_step"]
+    assert full["triggers"] >= 1 and full["faults"] == {}
