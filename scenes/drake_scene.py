@@ -16,6 +16,10 @@ primitive name, which the ground-truth monitor uses to classify contacts.
 """
 
 import dataclasses
+import hashlib
+import os
+import tempfile
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
@@ -78,39 +82,84 @@ def primitive_shape(p: Primitive) -> Shape:
     raise ValueError(f"primitive {p.name}: unknown shape {p.shape!r}")
 
 
-def _visual_instance(p: Primitive, shape: Shape) -> GeometryInstance:
+def _visual_instance(p: Primitive, shape: Shape, perception_role: bool = True) -> GeometryInstance:
     instance = GeometryInstance(RigidTransform(np.asarray(p.X_WG, float)), shape, f"{p.name}/visual")
     rgba = Rgba(*p.color, 1.0)
     illustration = IllustrationProperties()
     illustration.AddProperty("phong", "diffuse", rgba)
     instance.set_illustration_properties(illustration)
-    perception = PerceptionProperties()
-    perception.AddProperty("phong", "diffuse", rgba)
-    perception.AddProperty("label", "id", RenderLabel(int(p.category_id)))
-    instance.set_perception_properties(perception)
+    if perception_role:
+        perception = PerceptionProperties()
+        perception.AddProperty("phong", "diffuse", rgba)
+        perception.AddProperty("label", "id", RenderLabel(int(p.category_id)))
+        instance.set_perception_properties(perception)
     return instance
 
 
+def merged_mesh_file(prims: list[Primitive], cache_dir: str | Path | None = None) -> Path:
+    """One Wavefront OBJ of the primitives' triangles (the open3d mesh that scenes.mesh ray-casts),
+    in world coordinates. Named by a hash of its content in ``cache_dir`` (default: a folder under
+    the system temp dir) and written atomically, so parallel workers share files safely."""
+    from scenes.mesh import build_mesh  # noqa: PLC0415 - open3d is only needed here
+
+    m = build_mesh(prims)
+    v, t = np.asarray(m.vertices, float), np.asarray(m.triangles, int)
+    n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # face normals (Drake needs some)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in n]
+    lines += [f"f {a + 1}//{k + 1} {b + 1}//{k + 1} {c + 1}//{k + 1}" for k, (a, b, c) in enumerate(t)]
+    text = "\n".join(lines) + "\n"
+    folder = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "schrodinger_nav_meshes"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{hashlib.sha1(text.encode()).hexdigest()[:20]}.obj"
+    if not path.is_file():
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".obj.tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path
+
+
 def AddScene(plant: MultibodyPlant, scenario: Scenario,
-             prims: list[Primitive] | None = None) -> SceneGeometryIds:
+             prims: list[Primitive] | None = None, merge_perception: bool = False) -> SceneGeometryIds:
     """Registers the scenario's primitives on ``plant`` (before Finalize), welded to the world.
 
     ``prims`` defaults to ``scene_primitives(scenario)``; pass a list to reuse one already built.
     The plant must be registered with a SceneGraph.
+
+    ``merge_perception``: the perception role (what the render engine draws) goes to ONE mesh per
+    category instead of one shape per primitive (mesh primitives stay as they are). Label and
+    depth images are the same; per-primitive colour shades are lost, so use it with the
+    sensor's label-shaded colour. It cuts the renderer's draw calls ~5x, which is most of a
+    pass's cost on a CPU renderer. Illustration (Meshcat) and collision geometry stay per
+    primitive.
     """
     if plant.is_finalized():
         raise RuntimeError("AddScene: the plant is already finalized")
     prims = scene_primitives(scenario) if prims is None else list(prims)
     ids = SceneGeometryIds(primitives=prims)
     world = plant.world_body()
+    merged = defaultdict(list)
     for p in prims:
         shape = primitive_shape(p)
         X_WG = RigidTransform(np.asarray(p.X_WG, float))
-        vid = plant.RegisterVisualGeometry(world, _visual_instance(p, shape))
+        merge = merge_perception and p.shape != "mesh"
+        if merge:
+            merged[int(p.category_id)].append(p)
+        vid = plant.RegisterVisualGeometry(world, _visual_instance(p, shape, perception_role=not merge))
         ids.labels[vid] = (int(p.category_id), p.name)
         if p.collision:
             cid = plant.RegisterCollisionGeometry(world, X_WG, shape, f"{p.name}/collision",
                                                   SCENE_FRICTION)
             ids.labels[cid] = (int(p.category_id), p.name)
             ids.collision[cid] = (int(p.category_id), p.name)
+    for cat, group in sorted(merged.items()):
+        name = f"merged_perception/{cat}"
+        instance = GeometryInstance(RigidTransform(), Mesh(str(merged_mesh_file(group)), 1.0), name)
+        perception = PerceptionProperties()
+        perception.AddProperty("phong", "diffuse", Rgba(*group[0].color, 1.0))
+        perception.AddProperty("label", "id", RenderLabel(cat))
+        instance.set_perception_properties(perception)
+        ids.labels[plant.RegisterVisualGeometry(world, instance)] = (cat, name)
     return ids

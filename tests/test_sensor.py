@@ -10,6 +10,7 @@ from pydrake.systems.analysis import Simulator
 
 from diagrams.station import MakeNavigationStation, SetInitialPose, StationConfig
 from scenes import categories
+from scenes.geometry import scene_primitives
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
 from systems.go2_params import load_go2_params
@@ -248,7 +249,7 @@ def test_default_colour_is_shaded_from_labels_with_the_render_hues():
                                   for i in range(dut.GetSubsystemByName("rgbd_packer").num_input_ports())]) == (mode == "render")
     shaded, render = frames["shaded_labels"], frames["render"]
     np.testing.assert_array_equal(shaded.labels, render.labels)
-    np.testing.assert_array_equal(shaded.depth, render.depth)
+    np.testing.assert_allclose(shaded.depth, render.depth, atol=1e-4)  # merged vs per-primitive geometry
     seen = 0
     for cat in (CABINET, SOFA, categories.WALL, categories.FLOOR):
         mask = (shaded.labels == cat) & (render.rgb.astype(int).sum(-1) > 60)  # lit in the render
@@ -264,3 +265,29 @@ def test_default_colour_is_shaded_from_labels_with_the_render_hues():
 def test_unknown_colour_mode_is_refused():
     with pytest.raises(ValueError, match="color_mode"):
         MakeNavigationStation(parse_scenario(SCENE), config=StationConfig(sensor=SensorConfig(width=W, height=H, color_mode="vtk")))
+
+
+def test_merged_perception_geometry_renders_the_same_depth_and_labels():
+    from pydrake.geometry import Role
+
+    sc = parse_scenario(SCENE)
+    frames, n_perception = {}, {}
+    for merge in (False, True):
+        dut = MakeNavigationStation(sc, config=StationConfig(
+            sensor=SensorConfig(width=W, height=H), merge_perception_geometry=merge))
+        context = dut.CreateDefaultContext()
+        SetInitialPose(dut, context, [0.5, -0.5], 0.9)
+        Simulator(dut, context).Initialize()
+        frames[merge] = dut.GetOutputPort("rgbd").Eval(context)
+        plant = dut.GetSubsystemByName("plant")
+        sg = dut.GetSubsystemByName("scene_graph") if dut.HasSubsystemNamed("scene_graph") else None
+        if sg is not None:
+            world = plant.GetBodyFrameIdOrThrow(plant.world_body().index())
+            n_perception[merge] = len(sg.model_inspector().GetGeometries(world, Role.kPerception))
+    np.testing.assert_array_equal(frames[True].labels, frames[False].labels)
+    np.testing.assert_allclose(frames[True].depth, frames[False].depth, atol=1e-4)
+    assert (frames[True].labels == CABINET).sum() > 50 and (frames[True].labels == SOFA).sum() > 50
+    if n_perception:
+        # One mesh per category in the scene (floor, wall, cabinet, sofa) instead of one per part.
+        assert n_perception[True] < n_perception[False]
+        assert n_perception[True] == len({p.category_id for p in scene_primitives(sc)})
