@@ -68,7 +68,11 @@ def MakeNavigationStation(scenario: Scenario, hardware: bool = False,
     The Go2 starts at ``scenario.start`` (default positions); :func:`SetInitialPose` moves it.
     """
     if hardware:
-        raise NotImplementedError("hardware station: issue 7")
+        # diagrams/hardware_station.py: Go2 SDK + RealSense + safety layer, same ports minus gt_*.
+        from diagrams.hardware_station import HardwareStationConfig, MakeHardwareStation
+        if config is not None and not isinstance(config, HardwareStationConfig):
+            raise TypeError("hardware=True takes a HardwareStationConfig (or None) as config")
+        return MakeHardwareStation(scenario, config)
     config = StationConfig() if config is None else config
     params = load_go2_params(config.go2_params_file) if config.go2_params_file else load_go2_params()
     prims = scene_primitives(scenario) if prims is None else prims

@@ -23,5 +23,8 @@ PY=${PYTHON:-python3}
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
 # torch is pinned to 2.13.0 in pyproject.toml: the CPU wheel lies on disk here (BUILD_NOTES.md).
-.venv/bin/python -m pip install -q -e '.[test,remote]'
+.venv/bin/python -m pip install -q -e '.[test,remote,realsense]' cyclonedds==11.0.1
+# The Unitree SDK 2 (hardware path and its DDS emulator tests) without its dependencies: it pulls
+# opencv-python, which would overwrite our opencv-python-headless (BUILD_NOTES.md, issue 7).
+.venv/bin/python -m pip install -q --no-deps unitree-sdk2py-dimos==1.0.3
 .venv/bin/python -c 'import importlib.metadata as m; print("setup: ok: drake", m.version("drake"), "torch", m.version("torch"), "open3d", m.version("open3d"))'

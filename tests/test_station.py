@@ -76,10 +76,10 @@ def test_exported_ports(station):
     assert isinstance(dut.GetOutputPort("gt_events").Eval(context), GroundTruthEvents)
 
 
-def test_hardware_station_is_not_there_yet(station):
-    sc, _ = station
-    with pytest.raises(NotImplementedError, match="issue 7"):
-        MakeNavigationStation(sc, hardware=True)
+def test_hardware_station_rejects_a_simulation_config(station):
+    sc, _ = station  # the hardware station itself: tests/test_hardware_station.py
+    with pytest.raises(TypeError, match="HardwareStationConfig"):
+        MakeNavigationStation(sc, hardware=True, config=StationConfig())
 
 
 def test_wall_stops_the_base_and_counts_one_collision(station):

@@ -1,0 +1,73 @@
+"""The hardware station: the Go2 over the Unitree SDK and a RealSense, with the simulation
+station's port names (minus the simulation-only gt_* ports), STYLE.md section 3.
+
+  input   velocity_command   3-vector (vx, vy, wz), body frame -> SafetyFilter -> Go2Interface
+  output  rgbd               RgbdFrame (RealSenseSource: pyrealsense2, aligned depth-to-colour)
+  output  X_WB               RigidTransform, from the sport-mode state (odometry mapped into W)
+  output  base_velocity      3-vector (vx, vy, wz), body frame
+
+Inside (reach them with GetSubsystemByName): "safety" (systems/safety.SafetyFilter, its
+``safety_status`` port: the watchdog's faults), "go2" (systems/go2_sdk.Go2Interface, its
+``go2_status`` port and ``.link``: the SDK link, the sender-thread watchdog's faults), "camera"
+(systems/realsense_source.RealSenseSource). Run the Simulator at real-time rate 1.
+Call :func:`CloseHardwareStation` (ends in StopMove) when done.
+"""
+
+import dataclasses
+import math
+
+from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from scenes.scenario import Scenario
+from systems.go2_params import load_go2_params
+from systems.go2_sdk import Go2Interface, Go2Link, Go2SdkConfig, init_dds
+from systems.realsense_source import RealSenseConfig, RealSenseSource, make_camera
+from systems.safety import SafetyConfig, SafetyFilter
+
+
+@dataclasses.dataclass(kw_only=True)
+class HardwareStationConfig:
+    go2: Go2SdkConfig = dataclasses.field(default_factory=Go2SdkConfig)  # SDK link (domain, interface, rates)
+    realsense: RealSenseConfig = dataclasses.field(default_factory=RealSenseConfig)  # camera source
+    safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)  # clamp + watchdog
+    go2_params_file: str = ""  # go2.yaml to load; "" = models/go2/go2.yaml
+    odom_at_start: bool = True  # the odometry origin is the scenario's start pose (world_from_odom)
+
+
+def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None = None,
+                        *, link: Go2Link | None = None, camera=None) -> Diagram:
+    """Builds the hardware station. ``link`` / ``camera`` may be injected (tests)."""
+    config = config or HardwareStationConfig()
+    params = load_go2_params(config.go2_params_file) if config.go2_params_file else load_go2_params()
+    go2_cfg = config.go2
+    if config.odom_at_start:
+        go2_cfg = dataclasses.replace(go2_cfg, world_from_odom=(
+            float(scenario.start.xy[0]), float(scenario.start.xy[1]), math.radians(scenario.start.yaw_deg)))
+    if link is None:
+        link = Go2Link(go2_cfg, params.limits)
+    if camera is None:
+        if config.realsense.source == "software_dds":
+            init_dds(go2_cfg.domain_id, go2_cfg.interface, go2_cfg.allow_multicast)
+        camera = make_camera(config.realsense)
+    builder = DiagramBuilder()
+    safety = builder.AddNamedSystem("safety", SafetyFilter(params.limits, config.safety))
+    go2 = builder.AddNamedSystem("go2", Go2Interface(link, go2_cfg))
+    cam = builder.AddNamedSystem("camera", RealSenseSource(camera, params.camera.X_BC(), config.realsense))
+    builder.Connect(safety.GetOutputPort("velocity_command"), go2.GetInputPort("velocity_command"))
+    builder.Connect(go2.GetOutputPort("X_WB"), cam.GetInputPort("X_WB"))
+    builder.Connect(cam.GetOutputPort("rgbd"), safety.GetInputPort("rgbd"))
+    builder.ExportInput(safety.GetInputPort("velocity_command_in"), "velocity_command")
+    builder.ExportOutput(cam.GetOutputPort("rgbd"), "rgbd")
+    builder.ExportOutput(go2.GetOutputPort("X_WB"), "X_WB")
+    builder.ExportOutput(go2.GetOutputPort("base_velocity"), "base_velocity")
+    diagram = builder.Build()
+    diagram.set_name("navigation_station_hardware")
+    return diagram
+
+
+def CloseHardwareStation(station: Diagram) -> None:
+    """Ends in StopMove and releases the camera (idempotent)."""
+    station.GetSubsystemByName("go2").link.close()
+    camera = station.GetSubsystemByName("camera").camera
+    if hasattr(camera, "close"):
+        camera.close()

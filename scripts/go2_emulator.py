@@ -1,0 +1,191 @@
+#!/usr/bin/env python
+"""Go2 emulator: this project's simulated Go2 and scene behind the robot's own DDS interfaces.
+
+    python scripts/go2_emulator.py --scenario scenes/builtin/cat_behind_sofa.yaml [--domain 0]
+
+Runs the simulation station (diagrams/station.py, sim) at real-time rate 1 and, on loopback DDS
+(systems/go2_sdk.dds_config_xml("lo")):
+  - serves the sport service (unitree_sdk2py.rpc.server.Server "sport", API 1.0.0.1) on
+    rt/api/sport/request -> response: Move (1008), StopMove (1003), StandUp (1004),
+    Damp (1001), BalanceStand (1002); other APIs answer "not implemented" (the SDK's 3203);
+  - publishes the sport-mode state (SportModeState_) on rt/sportmodestate at 50 Hz, in the
+    odometry frame whose origin is the start pose (like a Go2 that booted there);
+  - publishes each rendered camera frame (colour + z16 depth + the ground-truth labels, a
+    simulation-only channel) on rt/emulator/rgbd (systems/realsense_source.frame_msg_type),
+    which the hardware station pushes into a pyrealsense2 software_device.
+Robot-side safety like the real sport mode: a Move older than 0.3 s, StopMove, Damp, or not
+standing -> zero velocity. This is the Drake ``hardware_sim`` pattern: the navigator process
+cannot tell it from the robot except for the camera transport.
+
+Prints one JSON status line per second (``--quiet`` off) and a final one on exit (SIGTERM/SIGINT).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+
+class SportEmulatorState:
+    """The sport service's view of the robot (thread-safe; handlers run on the SDK's thread)."""
+
+    def __init__(self, move_timeout_s: float = 0.3, standing: bool = True):
+        self._lock = threading.Lock()
+        self.move_timeout_s = move_timeout_s
+        self._command = np.zeros(3)
+        self._t_move = -math.inf
+        self.standing = standing
+        self.counts = {"Move": 0, "StopMove": 0, "StandUp": 0, "Damp": 0, "BalanceStand": 0}
+        self.timeouts = 0
+        self._timed_out = False
+
+    def on(self, name: str, command=None) -> None:
+        with self._lock:
+            self.counts[name] += 1
+            if name == "Move":
+                self._command = np.asarray(command, float)
+                self._t_move = time.monotonic()
+            elif name == "StopMove":
+                self._command = np.zeros(3)
+                self._t_move = -math.inf
+            elif name == "Damp":
+                self.standing = False
+                self._command = np.zeros(3)
+            elif name in ("StandUp", "BalanceStand"):
+                self.standing = True
+
+    def command(self) -> np.ndarray:
+        with self._lock:
+            stale = time.monotonic() - self._t_move > self.move_timeout_s
+            if stale and self._t_move > -math.inf and not self._timed_out:
+                self.timeouts += 1
+            self._timed_out = stale and self._t_move > -math.inf
+            if stale or not self.standing or not np.all(np.isfinite(self._command)):
+                return np.zeros(3)
+            return self._command.copy()
+
+
+def make_sport_server(state: SportEmulatorState):
+    from unitree_sdk2py.go2.sport import sport_api as api
+    from unitree_sdk2py.rpc.server import Server
+
+    class SportServer(Server):
+        def __init__(self):
+            super().__init__(api.SPORT_SERVICE_NAME)
+
+        def Init(self):
+            self._SetApiVersion(api.SPORT_API_VERSION)
+            self._RegistHandler(api.SPORT_API_ID_MOVE, self._move, False)
+            for api_id, name in ((api.SPORT_API_ID_STOPMOVE, "StopMove"), (api.SPORT_API_ID_STANDUP, "StandUp"),
+                                 (api.SPORT_API_ID_DAMP, "Damp"), (api.SPORT_API_ID_BALANCESTAND, "BalanceStand")):
+                self._RegistHandler(api_id, (lambda n: lambda parameter: self._simple(n))(name), False)
+
+        def _move(self, parameter: str):
+            p = json.loads(parameter)
+            state.on("Move", (float(p["x"]), float(p["y"]), float(p["z"])))
+            return 0, ""
+
+        def _simple(self, name: str):
+            state.on(name)
+            return 0, ""
+
+    server = SportServer()
+    server.Init()
+    server.Start(False)
+    return server
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenario", required=True)
+    ap.add_argument("--domain", type=int, default=0, help="DDS domain id (the Go2 uses 0)")
+    ap.add_argument("--interface", default="lo", help="network interface (default: loopback)")
+    ap.add_argument("--resolution", default="320x240", help="camera WxH (a D435i streams 640x480)")
+    ap.add_argument("--state-rate", type=float, default=50.0, help="sport-mode state rate (Hz)")
+    ap.add_argument("--realtime", type=float, default=1.0, help="real-time rate (1 = the robot)")
+    ap.add_argument("--duration", type=float, default=0.0, help="stop after this many sim seconds (0 = run)")
+    ap.add_argument("--no-labels", action="store_true", help="do not ship the ground-truth label image")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+
+    from pydrake.systems.analysis import Simulator
+
+    from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
+    from scenes.scenario import load_scenario
+    from systems.go2_sdk import SPORT_STATE_TOPIC, init_dds, planar_X, world_to_state
+    from systems.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
+    from systems.rgbd_sensor import SensorConfig
+
+    w, h = (int(v) for v in args.resolution.lower().split("x"))
+    scenario = load_scenario(args.scenario)
+    station = MakeNavigationStation(scenario, config=StationConfig(sensor=SensorConfig(width=w, height=h)))
+    context = station.CreateDefaultContext()
+    SetStartPose(station, context, scenario)
+    X_WO = planar_X(*scenario.start.xy, math.radians(scenario.start.yaw_deg))
+
+    init_dds(args.domain, args.interface)
+    from unitree_sdk2py.core.channel import ChannelPublisher
+    from unitree_sdk2py.idl.default import unitree_go_msg_dds__SportModeState_
+    from unitree_sdk2py.idl.unitree_go.msg.dds_ import SportModeState_
+
+    sport = SportEmulatorState()
+    make_sport_server(sport)
+    state_pub = ChannelPublisher(SPORT_STATE_TOPIC, SportModeState_)
+    state_pub.Init()
+    frame_pub = ChannelPublisher(FRAME_TOPIC, frame_msg_type())
+    frame_pub.Init()
+
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+
+    cmd_port = station.GetInputPort("velocity_command")
+    cmd_port.FixValue(context, np.zeros(3))
+    simulator = Simulator(station, context)
+    simulator.set_target_realtime_rate(args.realtime)
+    simulator.Initialize()
+    dt = 1.0 / args.state_rate
+    last_frame_t = -1.0
+    frames = 0
+    t_print = time.monotonic()
+    msg = unitree_go_msg_dds__SportModeState_()
+    while not stop.is_set():
+        t = context.get_time()
+        if args.duration and t >= args.duration:
+            break
+        cmd_port.FixValue(context, sport.command())
+        simulator.AdvanceTo(t + dt)
+        X_WB = station.GetOutputPort("X_WB").Eval(context).GetAsMatrix4()
+        v_B = station.GetOutputPort("base_velocity").Eval(context)
+        position, rpy, velocity, yaw_speed = world_to_state(X_WB, v_B, X_WO)
+        now = context.get_time()
+        msg.stamp.sec, msg.stamp.nanosec = int(now), int((now % 1.0) * 1e9)
+        msg.position, msg.imu_state.rpy, msg.velocity, msg.yaw_speed = position, rpy, velocity, float(yaw_speed)
+        msg.mode = 1 if sport.standing else 0
+        state_pub.Write(msg)
+        frame = station.GetOutputPort("rgbd").Eval(context)
+        if frame.valid and frame.timestamp != last_frame_t:
+            last_frame_t = frame.timestamp
+            frames += 1
+            frame_pub.Write(encode_frame(frame, frames, with_labels=not args.no_labels))
+        if not args.quiet and time.monotonic() - t_print > 1.0:
+            t_print = time.monotonic()
+            print(json.dumps(dict(t=round(now, 2), xy=[round(float(x), 3) for x in X_WB[:2, 3]],
+                                  frames=frames, counts=sport.counts, move_timeouts=sport.timeouts)), flush=True)
+    print(json.dumps(dict(final=True, t=round(context.get_time(), 2), frames=frames, counts=sport.counts,
+                          move_timeouts=sport.timeouts)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
