@@ -612,7 +612,10 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
     tries = [(f, L) for L in bounds]
     if f > 1 and config.fine_fallback:
         tries.append((1, bounds[0]))
+    snapped = None  # a coarse path that ends short of the goal (goal snapped)
     for f, L in tries:
+        if snapped is not None and f > 1:
+            continue  # the coarse grid already answered "not there": only the fine try is left
         full = (0, -(-H // f) * f, 0, -(-W // f) * f)
         if math.isfinite(L):
             # Bounding box of the ellipse |p - start| + |p - goal| <= L, on the coarse grid.
@@ -634,12 +637,25 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
         if found.path is not None:
             path = _shorten(found.path, win)
             path = _push_vertices(path, win, params.planning_radius + config.path_clearance_margin)
-            return PathPlan(status="ok", detail=found.detail, path=path,
+            plan = PathPlan(status="ok", detail=found.detail, path=path,
                             cost=found.cost, goal_xy=found.goal_used, cost_bound=L, nodes=nodes)
+            short = float(np.hypot(*(np.asarray(found.goal_used) - goal)))
+            if f > 1 and config.fine_fallback and short > config.goal_tolerance:
+                # The coarse grid (a cell is blocked if any fine cell is) can close a passage the
+                # fine grid leaves open: try the fine grid before settling for the snapped goal.
+                snapped = (plan, short)
+                continue
+            if snapped is not None and short >= snapped[1]:
+                break  # the fine grid gets no closer
+            plan.nodes = nodes
+            return plan
         if found.detail != "goal_beyond_bound":
             detail = found.detail
         if detail in ("start_outside_map", "start_blocked"):
             break
+    if snapped is not None:
+        snapped[0].nodes = nodes
+        return snapped[0]
     return PathPlan(status="unreachable", detail=detail, nodes=nodes)
 
 

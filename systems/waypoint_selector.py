@@ -32,6 +32,12 @@ class SelectorParams:
     # tolerance the base then ends within stop_distance)
     target_goal_radius: float = 0.6
     target_approach_radius: float = 3.0  # m, else the reachable point nearest to the target within this
+    # m: standing at that approach goal (within approach_reached_radius), no reachable point gets
+    # closer, so STOP if the target points are within this distance. Observed target points lie
+    # on the object, i.e. inside its footprint, so <= 1.0 m from them is within ObjectNav's
+    # 1.0 m success distance; 2 cm cover the voxel centroids' quantisation.
+    stop_distance_exhausted: float = 0.98
+    approach_reached_radius: float = 0.3  # m, the planner's 0.2 m goal tolerance + 0.1 m
     match_radius: float = 0.5  # m, previous goal ↔ candidate association for hysteresis
 
 
@@ -127,6 +133,13 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
         if goal is None:
             goal = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)
             reason = "verified target (approach: no reachable point within goal radius yet)"
+            d_tp = float(np.min(np.linalg.norm(tp - robot_xy, axis=1)))
+            if (goal is not None and np.linalg.norm(goal - robot_xy) <= params.approach_reached_radius
+                    and d_tp <= params.stop_distance_exhausted):
+                st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()
+                return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
+                                    best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
+                                    reason="target within the relaxed stop distance; no reachable point closer")
         if goal is not None:
             st.goal_kind, st.goal_xy = "target", goal
             return st, Decision(goal_xy=goal, goal_kind="target", stop=False, m_aff=m_aff, best_index=best,

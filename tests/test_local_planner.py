@@ -487,3 +487,21 @@ def test_no_map_yet_is_idle_not_a_fault():
                                time=0.0, config=CONFIG, params=PARAMS)
     assert dut.status.status == "idle" and dut.status.detail == "no_map_yet"
     assert not np.any(dut.command) and not dut.status.faults
+
+
+def test_goal_behind_a_passage_the_coarse_grid_closes_is_reached_on_the_fine_grid():
+    # A 0.85 m gap in a wall: open on the 0.05 m grid (centres >= r + margin from the wall), closed
+    # on the 0.1 m search grid (a coarse cell is blocked if any of its fine cells is). The coarse
+    # search snaps the goal 0.3 m behind the wall back to this side; the fine retry must reach it.
+    cells = np.full((80, 80), FREE, np.uint8)
+    cells[:, 40:42] = OCCUPIED
+    cells[30:47, 40:42] = FREE
+    occ = make_map(cells)
+    view, _ = make_map_view(occ)
+    goal = [2.55, 2.0]
+    plan = plan_path(view, [1.0, 2.0], goal, CONFIG, PARAMS)
+    assert plan.status == "ok" and math.dist(plan.goal_xy, goal) <= CONFIG.goal_tolerance
+    assert np.all(hazard_clearance(occ, plan.path) >= R - 1e-9)
+    import dataclasses
+    coarse = plan_path(view, [1.0, 2.0], goal, dataclasses.replace(CONFIG, fine_fallback=False), PARAMS)
+    assert coarse.detail == "goal_snapped" and math.dist(coarse.goal_xy, goal) > 0.5  # what it fixes

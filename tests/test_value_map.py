@@ -225,3 +225,23 @@ def test_imagined_candidates_lie_on_imagined_floor_in_unknown_space_only():
     # Nothing imagined, or no confident floor: no imagined candidates.
     assert len(imagined_candidates(occ, reach, robot, np.zeros((0, 3)), [], [], params)) == 0
     assert len(imagined_candidates(occ, reach, robot, means, labels, np.zeros(len(means)), params)) == 0
+
+
+def test_relaxed_stop_only_at_an_exhausted_approach_goal_within_the_success_bound():
+    # Target points 0.95 m / 1.05 m from the only reachable cells (a free strip): no reachable point
+    # within the 0.6 m goal radius, so the approach goal is the nearest reachable cell.
+    n = 100
+    for gap, stop in ((0.95, True), (1.05, False)):
+        occ = OccupancyMap(origin=(0.0, 0.0), resolution=0.05, cells=np.full((n, n), UNKNOWN, np.uint8),
+                           explored=np.zeros((n, n), bool))
+        occ.cells[:, :40] = FREE  # x < 2.0 observed free
+        reach = np.zeros((n, n), bool)
+        reach[:, :40] = True
+        robot = np.array([1.975, 2.5])  # on the last reachable column, facing the target
+        tp = np.array([[1.975 + gap, 2.5]])
+        sel, dec = select_waypoint(SelectorState(), candidates_xy=np.zeros((0, 2)), m_bar=np.zeros(0), m_fa=None,
+                                   robot_xy=robot, target_points_xy=tp, reachable=reach, occ=occ,
+                                   params=SelectorParams())
+        assert dec.stop == stop, (gap, dec.reason)
+        if not stop:
+            assert dec.goal_kind == "target" and dec.goal_xy is not None
