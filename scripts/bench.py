@@ -158,11 +158,49 @@ def bench_episode(steps: int = 500, repeats: int = 1) -> list[dict]:
                  notes="wall incl. diagram build; sensor 5 Hz, decisions 2 Hz")]
 
 
+def bench_harness(episodes: int = 4, max_steps: int = 20) -> list[dict]:
+    """The benchmark harness itself (issue 6): (a) its overhead over the sum of the episodes' own
+    wall times and (b) the throughput of 2 workers vs 1, with a fresh process per episode (the
+    default) and with reused workers (--episodes-per-worker), plus the peak RSS per worker.
+
+    overhead = run wall / (sum of episode wall times / W) - 1: process start, imports, scenario
+    generation, result handling. It is a fixed cost per episode (or per worker when reused), so
+    with short episodes (the default 20 steps, ~2 s) it looks large; at the suites' 300-500 steps
+    it is divided by 15-25. Run on an idle machine: a loaded one inflates both walls unevenly."""
+    import tempfile
+
+    from evaluation.runner import EpisodeSpec, run_specs
+
+    specs = [EpisodeSpec(suite="bench", episode_id=f"apartment_{s:04d}", scenario=f"apartment:{s}",
+                         variant="no_imagination", max_steps=max_steps) for s in range(episodes)]
+    rows, walls = [], {}
+    for per_worker, mode in ((1, "fresh process per episode"), (episodes, "reused workers")):
+        for workers in (1, 2):
+            with tempfile.TemporaryDirectory(prefix="bench_harness_") as d:
+                t0, c0 = time.perf_counter(), time.process_time()
+                res = run_specs(specs, Path(d), workers=workers, timeout_s=600.0, episodes_per_worker=per_worker)
+                wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            ep_sum = float(sum(float(r.get("wall_time_s") or 0.0) for r in res))
+            worker_sum = float(sum(float(r.get("worker_episode_s") or 0.0) for r in res))
+            walls[(per_worker, workers)] = wall
+            rows.append(dict(
+                name=f"harness: {episodes} episodes x {max_steps} steps, W={workers}, {mode}", median_s=wall,
+                p90_s=wall, episode_sum_s=round(ep_sum, 2), worker_episode_sum_s=round(worker_sum, 2),
+                overhead_pct=round(100.0 * (wall / max(ep_sum / workers, 1e-9) - 1.0), 1),
+                parent_cpu_s=round(cpu, 2), errors=sum(r.get("outcome") == "error" for r in res),
+                peak_rss_mb_per_worker=round(max(float(r.get("worker_peak_rss_mb") or 0.0) for r in res), 1),
+                notes="overhead vs sum of episode wall / W (target <= 5 % at full-length episodes)"))
+        w1, w2 = walls[(per_worker, 1)], walls[(per_worker, 2)]
+        rows.append(dict(name=f"harness throughput W=2 / W=1 ({mode})", ratio=round(w1 / w2, 3), target_ratio=1.7,
+                         cpus=os.cpu_count(), notes="wall(W=1) / wall(W=2)"))
+    return rows
+
+
 # (module, function) pairs; modules that do not exist yet are reported as missing.
 STAGES = [
     ("bench_sim", "bench_simulation"),
     ("scenes.generator", "bench_generator"),
-    ("systems.mapping", "bench_mapper"),
+    ("bench_mapping", "bench_mapper"),
     ("systems.local_planner", "bench_local_planner"),
     ("systems.occluder_sampler", "bench_sampler"),
     ("systems.world_models.ply_io", "bench_ply"),
@@ -172,6 +210,9 @@ STAGES = [
     (__name__, "bench_value_map"),
     (__name__, "bench_favm"),
     (__name__, "bench_episode"),
+    (__name__, "bench_harness"),
+    ("bench_navigator", "bench_full_decision"),
+    ("bench_navigator", "bench_full_episode"),
 ]
 
 

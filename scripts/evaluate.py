@@ -1,73 +1,238 @@
 #!/usr/bin/env python
 """Run a suite of episodes for several variants, in worker processes, with resumable results.
 
-    python scripts/evaluate.py --suite apartment --seeds 0-19 --variants no_imagination,frontier,random \
-        --workers 2 --out out/apartment
+    python scripts/evaluate.py --suite occlusion --episodes 50 --variants no_imagination,full,frontier \
+        --world-model layout,oracle --workers 2 --out out/occlusion [--resume]
+    python scripts/evaluate.py --suite occlusion --variants full --sweep --workers 2 --out out/sweep
+    python scripts/evaluate.py --suite objectnav --executor ray --ray-address auto --out out/objectnav
 
-Writes DIR/results.jsonl (one line per finished episode), DIR/summary.json and DIR/summary.md.
-Suites are procedural families (apartment | objectnav (= apartment) | occlusion | unknown_risk)
-with a seed range, or a folder of scenario files.
+Suites (evaluation/suites.py): objectnav (= apartment), occlusion, unknown_risk (seeds 0-49, or
+--seeds), a folder of scenario files, or hm3d:EPISODES.json.gz (manifest only). The episode list
+is written once to DIR/manifest.json (or taken from --manifest) and reused by every later run
+into DIR, so every variant sees the same episodes; --episodes N runs the first N.
+
+Variants: the navigator variants of evaluation/episode.py (frontier, random, no_imagination, full,
+n1, n5, beta02, beta08, no_E, no_S, no_R). --world-model (default auto: layout for the imagination
+variants) applies to the imagination variants only; the others do not use a world model and run
+once. --sweep runs the imagination variants with noisy_oracle over a grid of its miss (drop) and
+hallucination rates (default miss_rate=0,0.3,0.6;hallucination_rate=0,0.5,1).
+
+Writes DIR/results.jsonl (one line per finished episode; --resume skips what is there),
+DIR/summary.json, DIR/summary.md, DIR/report.md and DIR/plots/ (evaluation/report.py;
+regenerate with scripts/report.py DIR). Exit code 2 for bad arguments (unknown suite, variant,
+world model, malformed manifest, Ray missing).
 """
 
 import argparse
-import json
+import dataclasses
+import itertools
 import sys
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from evaluation.runner import EpisodeSpec, read_results, run_specs  # noqa: E402
-from evaluation.summary import markdown_table, summarize  # noqa: E402
+from evaluation.runner import (EXECUTORS, EpisodeSpec, ExecutorError, import_ray, read_results,  # noqa: E402
+                               run_specs)
+from evaluation.suites import (HM3D_PREFIX, SUITES, SuiteError, manifest_for_seeds, parse_seeds,  # noqa: E402
+                               resolve_manifest, select_episodes)
 
-FAMILY_ALIASES = {"objectnav": "apartment", "apartment": "apartment", "occlusion": "occlusion",
-                  "unknown_risk": "unknown_risk"}
-
-
-def parse_seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    return out
+FAMILY_ALIASES = dict(SUITES)  # kept for callers of the old module
+DEFAULT_SWEEP = "miss_rate=0,0.3,0.6;hallucination_rate=0,0.5,1"
+SWEEP_WORLD_MODEL = "noisy_oracle"
 
 
-def build_specs(args) -> list[EpisodeSpec]:
-    variants = [v for v in args.variants.split(",") if v]
-    wms = [w for w in args.world_model.split(",") if w]
-    specs = []
-    if Path(args.suite).is_dir():
-        episodes = [(p.stem, str(p)) for p in sorted(Path(args.suite).glob("*.yaml"))]
-        suite = Path(args.suite).name
+class UsageError(ValueError):
+    """Bad command-line input: reported as one line and exit code 2."""
+
+
+def parse_sweep(text: str) -> list[tuple]:
+    """"miss_rate=0,0.3;hallucination_rate=0,0.5" -> the grid's world_model_config tuples."""
+    from systems.world_models.oracle import NoisyOracleConfig
+
+    fields = {f.name: f for f in dataclasses.fields(NoisyOracleConfig)}
+    numeric = sorted(n for n, f in fields.items() if f.type in (float, int, "float", "int"))
+    axes = []
+    for part in [p for p in text.split(";") if p.strip()]:
+        if "=" not in part:
+            raise UsageError(f"--sweep {text!r}: expected NAME=V1,V2;NAME=... (e.g. {DEFAULT_SWEEP})")
+        name, values = (s.strip() for s in part.split("=", 1))
+        if name not in numeric:
+            raise UsageError(f"--sweep: {name!r} is not a numeric noisy_oracle parameter; known: {', '.join(numeric)}")
+        try:
+            vals = [float(v) for v in values.split(",") if v.strip()]
+        except ValueError:
+            raise UsageError(f"--sweep: {name}: values must be numbers (got {values!r})") from None
+        if not vals:
+            raise UsageError(f"--sweep: {name}: no values")
+        if name.endswith("_rate") and not all(0.0 <= v <= 1.0 for v in vals):
+            raise UsageError(f"--sweep: {name}: rates must lie in [0, 1] (got {vals})")
+        if fields[name].type in (int, "int"):
+            vals = [int(v) for v in vals]
+        axes.append([(name, v) for v in dict.fromkeys(vals)])
+    if not axes:
+        raise UsageError("--sweep: empty grid")
+    if len({a[0][0] for a in axes}) != len(axes):
+        raise UsageError("--sweep: a parameter is given twice")
+    return [tuple(sorted(p)) for p in itertools.product(*axes)]
+
+
+def _split(text: str) -> list[str]:
+    return [v.strip() for v in str(text).split(",") if v.strip()]
+
+
+def build_specs(args, episodes=None) -> list[EpisodeSpec]:
+    """The (episode, variant, world model, condition) specs of a run, episode-major so that an
+    interrupted run has every variant at about the same count."""
+    from evaluation.episode import IMAGINATION_VARIANTS, VARIANTS, WORLD_MODELS
+
+    variants = _split(args.variants)
+    if not variants:
+        raise UsageError("--variants: none given")
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        raise UsageError(f"unknown variant(s) {', '.join(bad)}; known: {', '.join(VARIANTS)}")
+    wm_text = getattr(args, "world_model", "auto")
+    sweep_text = getattr(args, "sweep", None)
+    if wm_text == "auto":
+        wms = [] if sweep_text else ["layout"]
     else:
-        if args.suite not in FAMILY_ALIASES:
-            raise SystemExit(f"unknown suite {args.suite!r}; known: {', '.join(FAMILY_ALIASES)} or a folder")
-        fam = FAMILY_ALIASES[args.suite]
-        episodes = [(f"{fam}_{s:04d}", f"{fam}:{s}") for s in parse_seeds(args.seeds)]
-        suite = args.suite
-    for eid, scen in episodes:
-        for v in variants:
-            for wm in wms:
-                specs.append(EpisodeSpec(suite=suite, episode_id=eid, scenario=scen, variant=v, world_model=wm,
-                                         max_steps=args.max_steps, width=args.width, height=args.height,
-                                         seed=args.seed, extra=(("color_scale", args.color_scale),
-                                                                ("color_mode", args.color_mode),
-                                                                ("latency", args.latency))))
+        wms = _split(wm_text)
+        bad = [w for w in wms if w not in WORLD_MODELS]
+        if bad or not wms:
+            raise UsageError(f"unknown world model(s) {', '.join(bad) or '(none)'}; known: auto, {', '.join(WORLD_MODELS)}")
+    latencies = _split(getattr(args, "latency", "measured")) or ["measured"]
+    for lat in latencies:
+        if lat != "measured" and not (lat.startswith("fixed:") and _is_float(lat[6:]) and float(lat[6:]) >= 0):
+            raise UsageError(f"--latency {lat!r}: expected measured or fixed:SECONDS")
+    grid = parse_sweep(DEFAULT_SWEEP if sweep_text == "default" else sweep_text) if sweep_text else []
+    imag = [v for v in variants if v in IMAGINATION_VARIANTS]
+    if grid and not imag:
+        raise UsageError(f"--sweep needs an imagination variant in --variants ({', '.join(IMAGINATION_VARIANTS)})")
+    if episodes is None:
+        episodes = _episodes_from_seeds(args)
+
+    runs = []  # (variant, world model, world-model config, latency)
+    for v in variants:
+        if v not in IMAGINATION_VARIANTS:
+            runs.append((v, "none", (), "measured"))
+            continue
+        for lat in latencies:
+            runs += [(v, wm, (), lat) for wm in wms]
+            runs += [(v, SWEEP_WORLD_MODEL, point, lat) for point in grid]
+    runs = list(dict.fromkeys(runs))
+    suite = getattr(args, "suite_name", None) or args.suite
+    specs = []
+    for ep in episodes:
+        for v, wm, point, lat in runs:
+            specs.append(EpisodeSpec(
+                suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
+                max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
+                extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat)),
+                start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
+                instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point))
     return specs
 
 
-def main(argv=None) -> int:
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def _episodes_from_seeds(args):
+    """Episodes without a manifest on disk (callers of the old build_specs(args))."""
+    from evaluation.suites import build_manifest
+
+    seeds = parse_seeds(args.seeds) if getattr(args, "seeds", None) else None
+    m = build_manifest(args.suite, seeds)
+    return select_episodes(m, getattr(args, "episodes", None))
+
+
+# --------------------------------------------------------------------------------------------
+# Progress: a tqdm bar (stderr) with the running SR of every variant.
+
+class Progress:
+    """Counts results and keeps the running SR per group; ``postfix`` is what the bar shows."""
+
+    def __init__(self, total: int, prior: list[dict] = (), *, bar: bool | None = None, stream=None):
+        from evaluation.report import group_label
+
+        self._label = group_label
+        self.total, self.done = total, 0
+        self.counts: dict[str, list[int]] = {}
+        for r in prior:
+            self._count(r)
+        self.stream = stream or sys.stdout
+        self.bar = None
+        err = sys.stderr
+        use_bar = err.isatty() if bar is None else bar
+        if use_bar:
+            from tqdm import tqdm
+            self.bar = tqdm(total=total, file=err, unit="ep", dynamic_ncols=True, smoothing=0.1)
+            self.bar.set_postfix_str(self.postfix)
+
+    def _count(self, r: dict) -> None:
+        c = self.counts.setdefault(self._label(r), [0, 0])
+        c[0] += 1 if r.get("success") else 0
+        c[1] += 1
+
+    @property
+    def postfix(self) -> str:
+        return " | ".join(f"{k} SR {s / n:.2f} ({n})" for k, (s, n) in sorted(self.counts.items()))
+
+    def __call__(self, r: dict) -> None:
+        self.done += 1
+        self._count(r)
+        wall = r.get("wall_time_s")
+        line = (f"[{self.done}/{self.total}] {r.get('key')} outcome={r.get('outcome')} spl={_f3(r.get('spl'))} "
+                f"steps={r.get('steps')} wall={_f3(wall)}s" + (f" message={r['message']!r}" if r.get("outcome") == "error" and r.get("message") else ""))
+        if self.bar is not None:
+            self.bar.write(line, file=sys.stderr)
+            self.bar.set_postfix_str(self.postfix, refresh=False)
+            self.bar.update(1)
+        else:
+            print(f"{line}  | {self.postfix}", file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _f3(x) -> str:
+    return f"{x:.3f}" if isinstance(x, (int, float)) and not isinstance(x, bool) else str(x)
+
+
+# --------------------------------------------------------------------------------------------
+
+def make_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--suite", required=True)
-    ap.add_argument("--seeds", default="0-49")
+    ap.add_argument("--suite", default=None, help=f"{', '.join(SUITES)}, a folder of scenario files, or "
+                    f"{HM3D_PREFIX}EPISODES.json.gz (not needed with --manifest)")
+    ap.add_argument("--seeds", default=None, help="seed list of a named suite, e.g. 0-49 (default: the suite's 50)")
+    ap.add_argument("--episodes", type=int, default=None, help="run the first N episodes of the suite")
+    ap.add_argument("--manifest", default=None, help="use this suite manifest (copied to DIR/manifest.json)")
+    ap.add_argument("--manifest-only", action="store_true", help="write DIR/manifest.json and exit")
     ap.add_argument("--variants", default="no_imagination")
-    ap.add_argument("--world-model", default="none")
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--world-model", default="auto", help="auto | comma list of layout, oracle, noisy_oracle, none, "
+                    "remote (imagination variants only)")
+    ap.add_argument("--sweep", nargs="?", const="default", default=None, metavar="GRID",
+                    help=f"noisy_oracle fidelity grid for the imagination variants (default {DEFAULT_SWEEP})")
+    ap.add_argument("--latency", default="measured", help="measured | fixed:SECONDS, or a comma list of them "
+                    "(imagination variants)")
+    ap.add_argument("--workers", type=int, default=None, help="parallel episodes (local default 1; ray default: "
+                    "the cluster's CPUs)")
+    ap.add_argument("--executor", default="local", choices=EXECUTORS)
+    ap.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto, ray://HOST:10001); "
+                    "default: a local Ray")
+    ap.add_argument("--episodes-per-worker", type=int, default=1,
+                    help="local executor: episodes a worker process serves before it is replaced (1: a fresh "
+                    "process per episode)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--retry-errors", action="store_true", help="with --resume, run episodes recorded as error again")
     ap.add_argument("--timeout", type=float, default=1800.0, help="per-episode timeout (s)")
     ap.add_argument("--max-steps", type=int, default=None)
     ap.add_argument("--width", type=int, default=320)
@@ -76,26 +241,89 @@ def main(argv=None) -> int:
     ap.add_argument("--color-scale", type=float, default=1.0, help="colour/label render scale (0.5 ~2x faster)")
     ap.add_argument("--color-mode", default="shaded_labels", choices=("shaded_labels", "render"),
                     help="colour image source (systems/rgbd_sensor.SensorConfig.color_mode)")
-    ap.add_argument("--latency", default="measured", help="measured | fixed:SECONDS (imagination variants)")
-    args = ap.parse_args(argv)
-    specs = build_specs(args)
+    ap.add_argument("--no-report", action="store_true", help="skip report.md and the plots (summary.json only)")
+    ap.add_argument("--progress", default="auto", choices=("auto", "bar", "lines"),
+                    help="tqdm bar on stderr (auto: when stderr is a terminal) or one line per episode")
+    return ap
+
+
+def _check_args(args) -> None:
+    if args.suite is None and args.manifest is None:
+        raise UsageError("--suite or --manifest is required")
+    for name in ("workers", "episodes"):
+        v = getattr(args, name)
+        if v is not None and v < (0 if name == "workers" and args.executor == "ray" else 1):
+            raise UsageError(f"--{name} must be >= 1 (got {v})")
+    if args.episodes_per_worker < 1:
+        raise UsageError(f"--episodes-per-worker must be >= 1 (got {args.episodes_per_worker})")
+    if args.timeout <= 0:
+        raise UsageError("--timeout must be > 0")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise UsageError("--max-steps must be >= 1")
+    if args.retry_errors and not args.resume:
+        raise UsageError("--retry-errors needs --resume")
+
+
+def run(args) -> int:
+    _check_args(args)
     out = Path(args.out)
+    seeds = parse_seeds(args.seeds) if args.seeds else None
+    manifest, how = resolve_manifest(out, args.suite, seeds, manifest_path=Path(args.manifest) if args.manifest else None,
+                                     resume=args.resume)
+    print(f"manifest {out / 'manifest.json'} ({how}): suite {manifest.suite}, {len(manifest.episodes)} episodes, "
+          f"{manifest.source}", flush=True)
+    if args.manifest_only:
+        return 0
+    episodes = manifest_for_seeds(manifest, args.suite or "", seeds)
+    if args.episodes is not None:
+        episodes = select_episodes(type(manifest)(suite=manifest.suite, source=manifest.source,
+                                                  episodes=tuple(episodes)), args.episodes)
+    if any(e.scenario.startswith(HM3D_PREFIX) for e in episodes):
+        raise UsageError("HM3D episodes are listed in the manifest but cannot be run yet: evaluation/episode.py "
+                         "builds the station from scenario primitives, not from an HM3D mesh (scenes/hm3d.py); "
+                         "use --manifest-only")
+    args.suite_name = args.suite if args.suite in SUITES else manifest.suite
+    specs = build_specs(args, episodes)
+    if args.executor == "ray":
+        import_ray()  # fail before any work, with the install hint
+    keys = {s.key for s in specs}
+    prior = [r for r in read_results(out / "results.jsonl") if r.get("key") in keys] if args.resume else []
+    done = {r.get("key") for r in prior if not (args.retry_errors and r.get("outcome") == "error")}
+    todo = len([s for s in specs if s.key not in done])
+    print(f"{len(specs)} episodes x variants, {len(specs) - todo} already in {out / 'results.jsonl'}, {todo} to run "
+          f"({args.executor} executor)", flush=True)
+    prog = Progress(todo, [r for r in prior if r.get("key") in done],
+                    bar={"auto": None, "bar": True, "lines": False}[args.progress])
     t0 = time.time()
-    n = [0]
+    try:
+        run_specs(specs, out, workers=args.workers, timeout_s=args.timeout, resume=args.resume, progress=prog,
+                  executor=args.executor, ray_address=args.ray_address, episodes_per_worker=args.episodes_per_worker,
+                  retry_errors=args.retry_errors)
+    except KeyboardInterrupt:
+        prog.close()
+        print(f"\ninterrupted: finished episodes are in {out / 'results.jsonl'}; rerun with --resume", file=sys.stderr)
+        return 130
+    prog.close()
+    from evaluation.report import write_report
 
-    def progress(r):
-        n[0] += 1
-        print(f"[{n[0]}/{len(specs)}] {r.get('key')} outcome={r.get('outcome')} spl={r.get('spl')} "
-              f"steps={r.get('steps')} wall={r.get('wall_time_s')}", flush=True)
-
-    run_specs(specs, out, workers=args.workers, timeout_s=args.timeout, resume=args.resume, progress=progress)
-    results = read_results(out / "results.jsonl")
-    summary = summarize(results)
-    (out / "summary.json").write_text(json.dumps(summary, indent=1))
-    (out / "summary.md").write_text(markdown_table(summary) + "\n")
-    print(markdown_table(summary))
-    print(f"total wall {time.time() - t0:.0f} s")
+    try:
+        paths = write_report(out, plots=not args.no_report, markdown=not args.no_report)
+    except Exception as e:  # noqa: BLE001 - the results are safe; say how to retry the report
+        print(f"evaluate.py: the report failed ({type(e).__name__}: {e}); the results are in "
+              f"{out / 'results.jsonl'}: rerun scripts/report.py {out}", file=sys.stderr)
+        return 1
+    print((out / "summary.md").read_text())
+    print(f"total wall {time.time() - t0:.0f} s; " + ", ".join(str(p) for p in paths))
     return 0
+
+
+def main(argv=None) -> int:
+    args = make_parser().parse_args(argv)
+    try:
+        return run(args)
+    except (UsageError, SuiteError, ExecutorError) as e:
+        print(f"evaluate.py: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

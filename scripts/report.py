@@ -1,0 +1,36 @@
+#!/usr/bin/env python
+"""Regenerate the benchmark report of an output folder from its results.jsonl alone.
+
+    python scripts/report.py out/occlusion [--no-plots]
+
+Writes DIR/summary.json, DIR/summary.md, DIR/report.md and DIR/plots/*.png (evaluation/report.py)
+and prints report.md. Exit code 2 if DIR has no results.jsonl.
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from evaluation.report import write_report  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dir", help="an output folder of scripts/evaluate.py (holds results.jsonl)")
+    ap.add_argument("--no-plots", action="store_true")
+    args = ap.parse_args(argv)
+    out = Path(args.dir)
+    try:
+        paths = write_report(out, plots=not args.no_plots)
+    except FileNotFoundError as e:
+        print(f"report.py: error: {e}", file=sys.stderr)
+        return 2
+    print((out / "report.md").read_text())
+    print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

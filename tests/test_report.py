@@ -1,0 +1,153 @@
+"""evaluation/report.py: summary.json, report.md and plots from a results.jsonl fixture (no simulation)."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from evaluation.report import (PAPER_TABLE2, group_label, render_report, summarize_results, table1, table2,
+                               write_report)
+
+ROOT = Path(__file__).resolve().parent.parent
+N_EP = 10
+
+
+def _line(variant, ep, success, *, wm="none", cond="", wm_cfg=None, latency="measured", **kw):
+    key = f"occlusion/occlusion_{ep:04d}/{variant}/{wm}" + (f"[{cond}]" if cond else "")
+    r = dict(suite="occlusion", episode_id=f"occlusion_{ep:04d}", variant=variant, world_model=wm, key=key,
+             condition=cond, outcome="success" if success else "timeout", success=success,
+             spl=0.5 if success else 0.0, dtg_m=0.0 if success else 2.0, collisions=1, hazard_entries=0,
+             triggers=0, latency_per_trigger_s=0.0, wait_ratio=0.0, waypoint_change_rate=0.0, wall_time_s=10.0,
+             settings=dict(max_steps=300, width=320, height=240, seed=0, color_scale=0.5,
+                           color_mode="shaded_labels", latency=latency))
+    if wm_cfg:
+        r["world_model_config"] = wm_cfg
+    r.update(kw)
+    return r
+
+
+def fixture_results() -> list[dict]:
+    """Episode-major lines as the runner writes them: SR no_imagination 0.4, frontier 0.3,
+    full@layout 0.7, n1@layout 0.5, beta02@layout 0.2, a 2x2 noisy_oracle sweep, a fixed-latency run;
+    random, n5, beta08 and the FAVM-term ablations are not run."""
+    out = []
+    imag = dict(triggers=4, latency_per_trigger_s=0.5, wait_ratio=0.04, waypoint_change_rate=0.7)
+    for ep in range(N_EP):
+        out.append(_line("no_imagination", ep, ep < 4))
+        out.append(_line("frontier", ep, ep < 3))
+        out.append(_line("full", ep, ep < 7, wm="layout", **imag))
+        out.append(_line("n1", ep, ep < 5, wm="layout", **imag))
+        out.append(_line("beta02", ep, ep < 2, wm="layout", **imag))
+        for miss in (0.0, 0.6):
+            for hall in (0.0, 1.0):
+                cfg = dict(hallucination_rate=hall, miss_rate=miss)
+                cond = f"hallucination_rate={hall:g},miss_rate={miss:g}"
+                ok = ep < round(8 - 5 * miss - 2 * hall)
+                out.append(_line("full", ep, ok, wm="noisy_oracle", cond=cond, wm_cfg=cfg, **imag))
+        out.append(_line("full", ep, ep < 6, wm="layout", cond="latency=fixed:3", latency="fixed:3",
+                         triggers=4, latency_per_trigger_s=9.0, wait_ratio=0.2, waypoint_change_rate=0.5))
+    # An episode recorded as error (worker crash: no metrics) replaces nothing and counts as a failure.
+    out[0] = dict(out[0], outcome="error", success=False, spl=0.0, dtg_m=None, message="worker exited with code -9")
+    return out
+
+
+@pytest.fixture
+def results_dir(tmp_path):
+    d = tmp_path / "run"
+    d.mkdir()
+    lines = [json.dumps(r) for r in fixture_results()]
+    (d / "results.jsonl").write_text("\n".join(lines) + "\n" + '{"suite": "occlusion", "epis')  # torn last line
+    return d
+
+
+def test_summary_is_computed_from_the_result_lines(results_dir):
+    paths = write_report(results_dir)
+    assert {p.name for p in paths} >= {"summary.json", "summary.md", "report.md", "sr_spl.png",
+                                       "sr_vs_fidelity.png", "wait_vs_latency.png"}
+    s = json.loads((results_dir / "summary.json").read_text())
+    assert s["no_imagination"]["n"] == N_EP and s["no_imagination"]["sr"] == pytest.approx(0.3)  # ep 0 is an error
+    assert s["no_imagination"]["n_error"] == 1 and s["no_imagination"]["outcomes"]["error"] == 1
+    assert s["frontier"]["sr"] == pytest.approx(0.3)
+    full = s["full@layout"]
+    assert full["sr"] == pytest.approx(0.7) and full["spl"] == pytest.approx(0.35)
+    assert full["dtg_m"] == pytest.approx(0.6) and full["triggers_per_episode"] == pytest.approx(4.0)
+    assert full["wait_ratio"] == pytest.approx(0.04) and full["waypoint_change_rate"] == pytest.approx(0.7)
+    lo, hi = full["sr_ci95"]
+    assert 0.3 < lo < 0.7 < hi <= 1.0
+    for k in ("sr", "spl", "dtg_m", "collisions", "hazard_rate", "triggers_per_episode", "latency_per_trigger_s",
+              "wait_ratio", "waypoint_change_rate", "n", "sr_ci95", "spl_ci95"):
+        assert k in full
+    sweep = s["full@noisy_oracle[hallucination_rate=1,miss_rate=0.6]"]
+    assert sweep["world_model_config"] == {"hallucination_rate": 1.0, "miss_rate": 0.6}
+    assert sweep["sr"] == pytest.approx(0.3)
+    assert s["full@layout[latency=fixed:3]"]["latency"] == "fixed:3"
+    assert "random" not in s
+
+
+def test_tables_show_missing_variants_and_keep_the_paper_apart(results_dir):
+    write_report(results_dir)
+    md = (results_dir / "report.md").read_text()
+    summary = summarize_results(json.loads(line) for line in [])  # empty input is fine
+    assert summary == {}
+    t1 = md.split("## Table 1 style")[1].split("##")[0]
+    rows = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[1:-1]] for r in t1.splitlines() if r.startswith("| ")}
+    assert rows["random"][2] == "not run"
+    assert rows["full@layout"][2].startswith("0.700 [") and rows["full@layout"][6] == "0.652"  # ours | paper
+    assert rows["no_imagination"][6] == "0.553" and rows["frontier"][6] == "–"
+    header = t1.splitlines()[2]
+    assert "paper SR" in header and "‖ paper row (HM3D)" in header
+    t2 = md.split("## Table 2 style: ablations, world model `layout`")[1].split("##")[0]
+    rows2 = {r.split("|")[1].strip(): [c.strip() for c in r.split("|")[1:-1]] for r in t2.splitlines() if r.startswith("| ")}
+    for v in ("n5", "beta08", "no_E", "no_S", "no_R"):
+        assert rows2[f"{v}@layout"][2] == "not run", v
+        assert rows2[f"{v}@layout"][8] == f"{PAPER_TABLE2[v][1]:.3f}"  # the paper's number stays in its column
+    assert rows2["n1@layout"][2].startswith("0.500") and rows2["beta02@layout"][2].startswith("0.200")
+    assert rows2["full@layout"][5] == "4.0 %" and rows2["full@layout"][6] == "70.0 %"
+    assert "not comparable" in md and "never ranked together with ours" in md
+    assert "World-model fidelity sweep" in md and "## Paper Table 1 as published" in md
+    assert "| Schrödinger's Navigator (Ours) | yes | 0.652 | 0.311 | 2.23 |" in md
+    # The fixed-latency run is its own group, not mixed into Table 2.
+    assert "full@layout[latency=fixed:3]" in md.split("## Every group")[1]
+    assert "latency=fixed:3" not in t2
+
+
+def test_report_is_deterministic_and_needs_only_results_jsonl(results_dir, tmp_path):
+    write_report(results_dir)
+    first = (results_dir / "report.md").read_text(), (results_dir / "summary.json").read_text()
+    other = tmp_path / "copy"
+    other.mkdir()
+    (other / "results.jsonl").write_text((results_dir / "results.jsonl").read_text())
+    write_report(other)
+    assert ((other / "report.md").read_text(), (other / "summary.json").read_text()) == first
+
+
+def test_group_labels_and_duplicate_keys():
+    r = _line("full", 0, True, wm="layout")
+    assert group_label(r) == "full@layout"
+    assert group_label(_line("no_imagination", 0, True)) == "no_imagination"
+    assert group_label(dict(r, condition="latency=fixed:3")) == "full@layout[latency=fixed:3]"
+    # A retried episode (same key written twice) counts once, with its latest result.
+    s = summarize_results([dict(r, success=False, outcome="error"), r])
+    assert s["full@layout"]["n"] == 1 and s["full@layout"]["sr"] == 1.0
+
+
+def test_several_suites_are_kept_apart():
+    rs = [_line("no_imagination", 0, True), dict(_line("no_imagination", 0, False), suite="objectnav",
+                                                 key="objectnav/apartment_0000/no_imagination/none")]
+    s = summarize_results(rs)
+    assert set(s) == {"objectnav/no_imagination", "occlusion/no_imagination"}
+    md = render_report(rs)
+    assert "suite `objectnav`" in md and "suite `occlusion`" in md
+    assert "not run" in table1(s, "objectnav") and "not run" in table2(s, "layout", "occlusion")
+
+
+def test_report_script(results_dir, tmp_path):
+    p = subprocess.run([sys.executable, str(ROOT / "scripts/report.py"), str(results_dir)], capture_output=True,
+                       text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert (results_dir / "report.md").exists() and "Table 1 style" in p.stdout
+    p = subprocess.run([sys.executable, str(ROOT / "scripts/report.py"), str(tmp_path / "nothing")],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == 2 and "Traceback" not in p.stderr and "results.jsonl" in p.stderr
