@@ -34,6 +34,7 @@ from systems.async_imagination import AsyncImagination, AsyncImaginationParams
 from systems.go2_params import Go2Params, load_go2_params
 from systems.occluder_sampler import SamplerParams
 from systems.occluder_sampler_system import OccluderSampler
+from systems.safety import AddSafetyFilter, SafetyConfig
 from systems.value_map import ValueMapParams
 
 
@@ -87,7 +88,7 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     builder.Connect(sel.GetOutputPort("goal"), planner.GetInputPort("goal"))
     builder.Connect(planner.GetOutputPort("velocity_command"), mux.GetInputPort("planner_command"))
     builder.Connect(sel.GetOutputPort("spin_command"), mux.GetInputPort("spin_command"))
-    systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior,
+    systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior, go2=go2, name=name,
                    rgbd_inputs=[mapper.GetInputPort("rgbd")],
                    X_WB_inputs=[vm.GetInputPort("X_WB"), planner.GetInputPort("X_WB")],
                    base_velocity_inputs=[planner.GetInputPort("base_velocity")])
@@ -118,16 +119,31 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     return systems
 
 
-def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_velocity, velocity_command=None):
-    """Wires station output ports (or exported inputs' sources) into the navigator's inputs."""
+def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_velocity, velocity_command=None,
+                     safety: bool = True, safety_config: SafetyConfig | None = None):
+    """Wires station output ports (or exported inputs' sources) into the navigator's inputs.
+
+    With ``velocity_command`` and ``safety`` (default), the command passes through a
+    systems/safety.SafetyFilter (go2.yaml clamp + 0.5 s camera-frame watchdog; in feedthrough
+    mode, so a fault-free simulation run is unchanged) named ``{name}_safety``, returned in
+    ``nav["safety"]`` (its ``safety_status`` port counts the faults). The hardware station has
+    its own filter inside: pass ``safety=False`` there."""
     for port in nav["rgbd_inputs"]:
         builder.Connect(rgbd, port)
     for port in nav["X_WB_inputs"]:
         builder.Connect(X_WB, port)
     for port in nav["base_velocity_inputs"]:
         builder.Connect(base_velocity, port)
-    if velocity_command is not None:
-        builder.Connect(nav["mux"].GetOutputPort("velocity_command"), velocity_command)
+    if velocity_command is None:
+        return
+    command = nav["mux"].GetOutputPort("velocity_command")
+    if safety:
+        cfg = safety_config or SafetyConfig(feedthrough=True)
+        filt = AddSafetyFilter(builder, nav["go2"].limits, cfg, command=command, rgbd=rgbd,
+                               name=f"{nav['name']}_safety")
+        nav["safety"] = filt
+        command = filt.GetOutputPort("velocity_command")
+    builder.Connect(command, velocity_command)
 
 
 def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2Params | None = None,

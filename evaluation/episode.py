@@ -254,6 +254,10 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
         faults[f"favm.{k}"] = int(v)
     if status.pose_faults:
         faults["navigator.pose_jump_or_nan"] = int(status.pose_faults)
+    if "safety" in nav:  # the command watchdog / clamp between the navigator and the station
+        ss = nav["safety"].GetOutputPort("safety_status").Eval(nav["safety"].GetMyContextFromRoot(context))
+        faults.update({f"safety.{k}": int(v) for k, v in ss.faults.items() if v})
+        out["safety_stop_ticks"] = int(ss.stop_ticks)
     out["faults"] = faults
     if "imagination" in nav:
         ist = nav["imagination"].GetOutputPort("imagination_status").Eval(nav["imagination"].GetMyContextFromRoot(context))

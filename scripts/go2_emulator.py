@@ -18,6 +18,17 @@ standing -> zero velocity. This is the Drake ``hardware_sim`` pattern: the navig
 cannot tell it from the robot except for the camera transport.
 
 Prints one JSON status line per second (``--quiet`` off) and a final one on exit (SIGTERM/SIGINT).
+
+Ground truth for evaluation (the hardware station has no gt_* ports): ``--gt-out FILE`` appends
+JSON lines, flushed as written, so a SIGKILL loses at most the line being written:
+  {"kind": "header", "scenario", "segment", "start": [x, y, yaw_rad], "odom_origin": [x, y, yaw_rad], ...}
+  {"kind": "sample", "segment", "t" (emulator sim s), "wall" (unix s), "xy" (m, world W),
+   "yaw" (rad), "collisions", "hazard_entries", "in_hazard", "hazard_kind"}   every --gt-period
+  {"kind": "final", ...}                                              on a clean exit
+(``segment`` = this process's id; collision counts are per segment). ``--resume-from FILE``
+starts the robot at the last sample of such a file (the odometry origin stays the scenario's
+start, as on a robot whose link dropped and came back), so a restart after a kill continues the
+same episode. Read it with :func:`read_gt_log`.
 """
 
 from __future__ import annotations
@@ -25,6 +36,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -75,6 +87,36 @@ class SportEmulatorState:
             return self._command.copy()
 
 
+def read_gt_log(path) -> dict:
+    """A --gt-out file -> {"samples": [...], "segments": [segment ids in order], "finals": [...]}.
+    A torn last line (the process was killed mid-write) is skipped."""
+    samples, segments, finals = [], [], []
+    for line in Path(path).read_text().splitlines():
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        kind = rec.get("kind")
+        if kind == "header":
+            segments.append(rec["segment"])
+        elif kind == "sample":
+            samples.append(rec)
+        elif kind == "final":
+            finals.append(rec)
+    return dict(samples=samples, segments=segments, finals=finals)
+
+
+def gt_totals(log: dict) -> dict:
+    """Collision / hazard counts summed over segments (each segment counts from zero)."""
+    last = {}
+    for s in log["samples"]:
+        last[s["segment"]] = s
+    return dict(collisions=sum(s["collisions"] for s in last.values()),
+                hazard_entries=sum(s["hazard_entries"] for s in last.values()),
+                in_hazard=any(s["in_hazard"] for s in log["samples"]),
+                hazard_kind=next((s["hazard_kind"] for s in log["samples"] if s["hazard_kind"]), ""))
+
+
 def make_sport_server(state: SportEmulatorState):
     from unitree_sdk2py.go2.sport import sport_api as api
     from unitree_sdk2py.rpc.server import Server
@@ -116,11 +158,14 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many sim seconds (0 = run)")
     ap.add_argument("--no-labels", action="store_true", help="do not ship the ground-truth label image")
     ap.add_argument("--quiet", action="store_true")
+    ap.add_argument("--gt-out", default="", help="append the ground-truth trajectory here (JSON lines)")
+    ap.add_argument("--gt-period", type=float, default=0.1, help="ground-truth sample period (sim s)")
+    ap.add_argument("--resume-from", default="", help="start at the last pose of this --gt-out file")
     args = ap.parse_args(argv)
 
     from pydrake.systems.analysis import Simulator
 
-    from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
+    from diagrams.station import MakeNavigationStation, SetInitialPose, SetStartPose, StationConfig
     from scenes.scenario import load_scenario
     from systems.go2_sdk import SPORT_STATE_TOPIC, init_dds, planar_X, world_to_state
     from systems.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
@@ -132,6 +177,20 @@ def main(argv=None) -> int:
     context = station.CreateDefaultContext()
     SetStartPose(station, context, scenario)
     X_WO = planar_X(*scenario.start.xy, math.radians(scenario.start.yaw_deg))
+    start = [float(scenario.start.xy[0]), float(scenario.start.xy[1]), math.radians(scenario.start.yaw_deg)]
+    if args.resume_from and Path(args.resume_from).exists():
+        samples = read_gt_log(args.resume_from)["samples"]
+        if samples:
+            start = [*samples[-1]["xy"], samples[-1]["yaw"]]
+            SetInitialPose(station, context, start[:2], start[2])
+    gt_file = None
+    if args.gt_out:
+        Path(args.gt_out).parent.mkdir(parents=True, exist_ok=True)
+        gt_file = open(args.gt_out, "a", buffering=1)  # line-buffered: one flushed line per sample
+        gt_file.write(json.dumps(dict(kind="header", scenario=scenario.name, segment=os.getpid(), start=start,
+                                      odom_origin=[float(X_WO[0, 3]), float(X_WO[1, 3]),
+                                                   math.radians(scenario.start.yaw_deg)],
+                                      wall=time.time(), units="m, rad, s; world frame W")) + "\n")
 
     init_dds(args.domain, args.interface)
     from unitree_sdk2py.core.channel import ChannelPublisher
@@ -159,6 +218,15 @@ def main(argv=None) -> int:
     frames = 0
     t_print = time.monotonic()
     msg = unitree_go_msg_dds__SportModeState_()
+    next_gt = 0.0
+
+    def gt_sample(now, X_WB):
+        ev = station.GetOutputPort("gt_events").Eval(context)
+        gt_file.write(json.dumps(dict(
+            kind="sample", segment=os.getpid(), t=round(now, 4), wall=time.time(),
+            xy=[float(X_WB[0, 3]), float(X_WB[1, 3])], yaw=math.atan2(X_WB[1, 0], X_WB[0, 0]),
+            collisions=int(ev.collisions), hazard_entries=int(ev.hazard_entries), in_hazard=bool(ev.in_hazard),
+            hazard_kind=ev.hazard_kind or "")) + "\n")
     while not stop.is_set():
         t = context.get_time()
         if args.duration and t >= args.duration:
@@ -169,6 +237,9 @@ def main(argv=None) -> int:
         v_B = station.GetOutputPort("base_velocity").Eval(context)
         position, rpy, velocity, yaw_speed = world_to_state(X_WB, v_B, X_WO)
         now = context.get_time()
+        if gt_file is not None and now >= next_gt - 1e-9:
+            gt_sample(now, X_WB)
+            next_gt = now + args.gt_period
         msg.stamp.sec, msg.stamp.nanosec = int(now), int((now % 1.0) * 1e9)
         msg.position, msg.imu_state.rpy, msg.velocity, msg.yaw_speed = position, rpy, velocity, float(yaw_speed)
         msg.mode = 1 if sport.standing else 0
@@ -182,8 +253,13 @@ def main(argv=None) -> int:
             t_print = time.monotonic()
             print(json.dumps(dict(t=round(now, 2), xy=[round(float(x), 3) for x in X_WB[:2, 3]],
                                   frames=frames, counts=sport.counts, move_timeouts=sport.timeouts)), flush=True)
-    print(json.dumps(dict(final=True, t=round(context.get_time(), 2), frames=frames, counts=sport.counts,
-                          move_timeouts=sport.timeouts)), flush=True)
+    final = dict(final=True, t=round(context.get_time(), 2), frames=frames, counts=sport.counts,
+                 move_timeouts=sport.timeouts)
+    if gt_file is not None:
+        gt_sample(context.get_time(), station.GetOutputPort("X_WB").Eval(context).GetAsMatrix4())
+        gt_file.write(json.dumps(dict(kind="final", segment=os.getpid(), **final)) + "\n")
+        gt_file.close()
+    print(json.dumps(final), flush=True)
     return 0
 
 

@@ -104,6 +104,28 @@ def _write_result(path: str, result: dict) -> bool:
         return False
 
 
+def _run_recorded(args, scenario, cfg, meshcat) -> dict:
+    """run_episode with systems/recording.EpisodeRecorder wired in (through a ConnectNavigator hook)."""
+    import evaluation.episode as episode_module
+    from systems.recording import RecordingHook
+    meta = dict(scenario=scenario.name, scenario_file=args.scenario if Path(args.scenario).exists() else "",
+                target=scenario.target, instruction=scenario.instruction, variant=cfg.variant,
+                world_model=cfg.world_model, seed=cfg.seed, latency=cfg.latency, wait=cfg.wait,
+                segmenter=cfg.segmenter, resolution=f"{cfg.width}x{cfg.height}", station="simulation")
+    original = episode_module.ConnectNavigator
+    hook = RecordingHook(original, args.record_data, meta)
+    episode_module.ConnectNavigator = hook
+    result = {}
+    try:
+        result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
+    finally:
+        episode_module.ConnectNavigator = original
+        hook.close({k: result.get(k) for k in ("outcome", "steps", "decisions", "spl", "sim_time_s")})
+    if hook.recorder is not None:
+        result["recording"] = hook.recorder.summary()
+    return result
+
+
 def main(argv=None) -> int:
     ap = _ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", required=True, help="scenario YAML file or FAMILY:SEED")
@@ -124,6 +146,8 @@ def main(argv=None) -> int:
     ap.add_argument("--meshcat", action="store_true", help="serve Meshcat on localhost, print URL")
     ap.add_argument("--record", metavar="OUT.html", help="write a self-contained Meshcat replay")
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
+    ap.add_argument("--record-data", metavar="DIR", help="record frames, poses and commands (systems/recording.py; "
+                    "replay with scripts/replay.py)")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
     ap.add_argument("--resolution", default="320x240", help="camera WxH (default 320x240)")
     ap.add_argument("--color-scale", type=float, default=1.0,
@@ -160,7 +184,10 @@ def main(argv=None) -> int:
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
                             color_scale=args.color_scale, color_mode=args.color_mode)
-        result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
+        if args.record_data:
+            result = _run_recorded(args, scenario, cfg, meshcat)
+        else:
+            result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)
     except KeyboardInterrupt:

@@ -289,9 +289,10 @@ class DdsFrameFeed:
                     self._camera = SoftwareCamera(d["rgb"].shape[1], d["rgb"].shape[0], d["K"],
                                                   depth_scale=d["depth_scale"])
                 if d["labels"] is not None:
+                    self._labels.pop(d["frame_number"], None)
                     self._labels[d["frame_number"]] = d["labels"]
-                    for k in sorted(self._labels)[:-4]:
-                        del self._labels[k]
+                    while len(self._labels) > 4:  # oldest by arrival (a restarted emulator counts from 1 again)
+                        del self._labels[next(iter(self._labels))]
                 self._camera.push(d["rgb"], d["depth_z16"], d["frame_number"], 1e3 * d["stamp"])
                 self.received += 1
         except Exception:  # noqa: BLE001 - a bad message is counted, not fatal

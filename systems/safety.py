@@ -47,6 +47,9 @@ class SafetyConfig:
     command_timeout_s: float = 0.3  # s, stop when the newest command is older than this
     sensor_timeout_s: float = 0.5  # s, stop when the newest camera frame is older than this
     check_sensor: bool = True  # False: no rgbd input is watched (e.g. a scripted base test)
+    feedthrough: bool = False  # True: velocity_command = the CURRENT input, clamped, zeroed while the
+    #   watchdog (state, updated every period) says stop; no sample delay, so in simulation a
+    #   fault-free run is unchanged (ConnectNavigator). False: held from state (hardware station).
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -77,12 +80,15 @@ def clamp_command(command, limits: Go2Limits) -> tuple[np.ndarray, bool, bool]:
 def watchdog_reason(now: float, last_command_time: float, last_frame_time: float | None,
                     config: SafetyConfig) -> str:
     """"" when fresh; else the reason to stop. ``last_frame_time`` None = not watched; a
-    negative time means "never" (RgbdFrame's "no frame yet")."""
+    negative time means "never" (RgbdFrame's "no frame yet"): the frames are then as old as
+    the run (its start, t = 0), so a camera that has not delivered within sensor_timeout_s of
+    the start is a fault, and the first frame's own latency is not."""
     if not (math.isfinite(last_command_time) and now - last_command_time <= config.command_timeout_s):
         return COMMAND_TIMEOUT
     if last_frame_time is not None:
-        if last_frame_time < 0 or not math.isfinite(last_frame_time) \
-                or now - last_frame_time > config.sensor_timeout_s:
+        if last_frame_time < 0:
+            last_frame_time = 0.0
+        if not math.isfinite(last_frame_time) or now - last_frame_time > config.sensor_timeout_s:
             return SENSOR_TIMEOUT
     return ""
 
@@ -155,7 +161,8 @@ class SafetyFilter(LeafSystem):
         unconnected: the command, a held Drake port of the same process, is fresh at every tick;
         a stalled process is caught by the Go2 interface's wall-clock watchdog instead).
     Output ports:
-      velocity_command (3-vector): the safe command (from state; updated every ``period``).
+      velocity_command (3-vector): the safe command (from state, updated every ``period``; with
+        ``config.feedthrough`` the current input, clamped, gated by the watchdog state).
       safety_status (SafetyStatus).
     State: one abstract SafetyStatus.
     """
@@ -171,8 +178,10 @@ class SafetyFilter(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._config.period, 0.0, self._update)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         state_only = {self.abstract_state_ticket(self._status)}
+        command_prereqs = state_only | ({self.input_port_ticket(self._command.get_index())}
+                                        if self._config.feedthrough else set())
         self.DeclareVectorOutputPort("velocity_command", 3, self._calc_command,
-                                     prerequisites_of_calc=state_only)
+                                     prerequisites_of_calc=command_prereqs)
         self.DeclareAbstractOutputPort("safety_status", lambda: AbstractValue.Make(SafetyStatus()),
                                        self._calc_status, prerequisites_of_calc=state_only)
 
@@ -190,7 +199,14 @@ class SafetyFilter(LeafSystem):
         state.get_mutable_abstract_state(self._status).set_value(new)
 
     def _calc_command(self, context: Context, output: BasicVector) -> None:
-        output.SetFromVector(np.asarray(context.get_abstract_state(self._status).get_value().command))
+        status = context.get_abstract_state(self._status).get_value()
+        if self._config.feedthrough:
+            if status.stopped or not self._command.HasValue(context):
+                output.SetFromVector(np.zeros(3))
+            else:
+                output.SetFromVector(clamp_command(self._command.Eval(context), self._limits)[0])
+            return
+        output.SetFromVector(np.asarray(status.command))
 
     def _calc_status(self, context: Context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._status).get_value())

@@ -1,0 +1,47 @@
+"""End-to-end hardware path (issue 7): the navigator on the hardware station over loopback DDS
+against the Go2 emulator; killing the emulator mid-episode trips the watchdog (StopMove, faults
+reported by the station), restarting it recovers and the episode carries on."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def test_kill_and_restart_emulator_mid_episode(tmp_path):
+    pytest.importorskip("unitree_sdk2py")
+    pytest.importorskip("cyclonedds")
+    pytest.importorskip("pyrealsense2")
+    domain = 200 + os.getpid() % 30  # clear of tests/test_hardware_station.py's 40..189
+    out_json = tmp_path / "r.json"
+    out = subprocess.run([sys.executable, str(ROOT / "scripts/run_hardware_episode.py"), "--domain", str(domain),
+                          "--max-steps", "24", "--kill-at", "3", "--restart-after", "0.5",
+                          "--work-dir", str(tmp_path), "--out", str(out_json)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=150)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out_json.read_text())["hardware"]
+    assert r["outcome"] in ("success", "timeout", "false_stop"), r.get("message")
+    wd = r["watchdog"]
+    # Detected by the Go2 link's state watchdog (0.3 s) and stopped; the in-diagram SafetyFilter
+    # stops the command too once the camera frames are 0.5 s old.
+    assert wd["detect_state_timeout_s"] is not None and wd["detect_state_timeout_s"] < 0.6
+    assert wd["stopmove_after_kill_s"] is not None and wd["stopmove_after_kill_s"] < 0.8
+    assert wd["safety_filter_stop_s"] is not None and wd["safety_filter_reason"] == "sensor_timeout"
+    assert r["station_faults"].get("go2.state_timeout", 0) >= 1
+    assert r["station_faults"].get("safety.sensor_timeout", 0) >= 1
+    # The restarted emulator (resuming at the last pose) is picked up and the robot moves again.
+    assert wd["recovered"] and wd["move_after_restart_s"] is not None
+    assert r["emulator_segments"] == 2 and r["decisions"] == r["steps"]
+    # The restarted emulator resumed where the killed one left off (its last ground-truth sample).
+    sys.path.insert(0, str(ROOT / "scripts"))
+    from go2_emulator import read_gt_log
+    log = read_gt_log(tmp_path / "emulator_gt.jsonl")
+    seg = log["segments"]
+    last_old = [s for s in log["samples"] if s["segment"] == seg[0]][-1]
+    first_new = [s for s in log["samples"] if s["segment"] == seg[1]][0]
+    assert abs(first_new["xy"][0] - last_old["xy"][0]) + abs(first_new["xy"][1] - last_old["xy"][1]) < 1e-6
