@@ -26,7 +26,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
-from evaluation.runner import _json_safe, latest_results, read_results
+from evaluation.runner import json_safe, latest_results, read_results
 from evaluation.summary import markdown_table, summarize
 
 # ---- the paper's published numbers (HM3D; ../shared/seed, Tables 1 and 2) -------------------
@@ -369,7 +369,7 @@ def write_report(out_dir: Path, *, plots: bool = True, markdown: bool = True) ->
     results = latest_results(read_results(path))
     summary = summarize_results(results)
     written = []
-    (out_dir / "summary.json").write_text(json.dumps(_json_safe(summary), indent=1) + "\n")
+    (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1) + "\n")
     written.append(out_dir / "summary.json")
     (out_dir / "summary.md").write_text((markdown_table(summary) if summary else "no results") + "\n")
     written.append(out_dir / "summary.md")

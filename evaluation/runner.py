@@ -198,7 +198,7 @@ def run_one(spec: EpisodeSpec, episode_fn=run_spec) -> dict:
     r["worker_episode_s"] = time.perf_counter() - t0  # incl. scenario generation, excl. process start
     r["worker_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     r["worker_pid"] = os.getpid()
-    return _json_safe(r)
+    return json_safe(r)
 
 
 def _worker(spec: EpisodeSpec, conn) -> None:
@@ -209,7 +209,7 @@ def _worker(spec: EpisodeSpec, conn) -> None:
     except BaseException as e:  # noqa: BLE001
         r = dict(outcome="error", message=f"worker: {type(e).__name__}: {e}")
     try:
-        conn.send(_json_safe(r))
+        conn.send(json_safe(r))
     finally:
         conn.close()
 
@@ -236,17 +236,18 @@ def _serve(conn, episode_fn) -> None:
         conn.send(r)
 
 
-def _json_safe(obj):
+def json_safe(obj):
+    """JSON-ready copy: non-finite floats -> None / "inf" / "-inf", numpy scalars and arrays -> Python."""
     if isinstance(obj, float) and not math.isfinite(obj):
         return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
     if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
+        return {str(k): json_safe(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
+        return [json_safe(v) for v in obj]
     if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
+        return json_safe(obj.item())
     if isinstance(obj, np.ndarray):
-        return _json_safe(obj.tolist())
+        return json_safe(obj.tolist())
     return obj
 
 
@@ -489,7 +490,7 @@ def finalize_result(spec: EpisodeSpec, r: dict) -> dict:
         r["world_model_config"] = dict(spec.world_model_config)
     r["settings"] = dict(max_steps=spec.max_steps, width=spec.width, height=spec.height, seed=spec.seed,
                          **dict(spec.extra))
-    return _json_safe(r)
+    return json_safe(r)
 
 
 def pending_specs(specs: list[EpisodeSpec], results_path: Path, *, resume: bool,

@@ -31,7 +31,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
 import signal
 import subprocess
@@ -47,6 +46,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
 import numpy as np  # noqa: E402
+
+from evaluation.runner import json_safe  # noqa: E402
 
 STEP_S = 0.5  # one decision step
 PATH_SAMPLE_S = 0.1  # sub-step (the emulator's ground truth is sampled at this period too)
@@ -311,17 +312,6 @@ def compare_lines(hw: dict, sim: dict) -> str:
     return "\n".join(rows)
 
 
-def _json_safe(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
-    return obj
-
 
 def main(argv=None) -> int:
     from evaluation.episode import NAVIGATOR_VARIANTS, WORLD_MODELS
@@ -363,7 +353,7 @@ def main(argv=None) -> int:
         print(compare_lines(hw, sim), flush=True)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+        Path(args.out).write_text(json.dumps(json_safe(result), indent=2) + "\n")
     return 0 if hw["outcome"] != "error" else 1
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import sys
 import time
 import traceback
@@ -32,6 +31,7 @@ import numpy as np
 
 from diagrams.meshcat_viz import MakeLocalMeshcat
 from evaluation.episode import VARIANTS, WORLD_MODELS, EpisodeConfig, run_episode, summary_line
+from evaluation.runner import json_safe
 from scenes.scenario import Scenario, ScenarioError, load_scenario
 
 STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
@@ -75,17 +75,6 @@ def error_result(scenario_name: str, variant: str, message: str, wall_time_s: fl
                 wait_ratio=0.0, waypoint_change_rate=0.0, message=message)
 
 
-def _json_safe(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return _json_safe(obj.item())
-    return obj
-
 
 class _ArgumentParser(argparse.ArgumentParser):
     """Reports a bad command line as an exception (it becomes an "error" result)."""
@@ -97,7 +86,7 @@ class _ArgumentParser(argparse.ArgumentParser):
 def _write_result(path: str, result: dict) -> bool:
     try:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(_json_safe(result), indent=2) + "\n")
+        Path(path).write_text(json.dumps(json_safe(result), indent=2) + "\n")
         return True
     except OSError as e:
         print(f"cannot write {path}: {e}", file=sys.stderr)

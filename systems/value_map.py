@@ -191,12 +191,10 @@ def _snap_to_mask(mask: np.ndarray, occ: OccupancyMap, xy: np.ndarray, radius: f
     return occ.cell_to_world(rr[k] + r0, cc[k] + c0)
 
 
-def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier_xy: np.ndarray,
-                    params: ValueMapParams) -> Candidates:
-    """P_t: reachable cells on a lattice within candidate_radius, plus snapped frontier centroids."""
-    robot_xy = np.asarray(robot_xy, float)
-    s = params.lattice_spacing
-    R = params.candidate_radius
+def _lattice(occ: OccupancyMap, robot_xy: np.ndarray, params: ValueMapParams):
+    """The world-aligned lattice (lattice_spacing) within candidate_radius of the robot, inside the
+    grid: (points (K, 2), rows (K,), cols (K,))."""
+    s, R = params.lattice_spacing, params.candidate_radius
     gx = np.arange(math.floor((robot_xy[0] - R) / s), math.ceil((robot_xy[0] + R) / s) + 1) * s
     gy = np.arange(math.floor((robot_xy[1] - R) / s), math.ceil((robot_xy[1] + R) / s) + 1) * s
     X, Y = np.meshgrid(gx, gy)
@@ -204,7 +202,14 @@ def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier
     pts = pts[np.linalg.norm(pts - robot_xy, axis=1) <= R]
     r, c = occ.world_to_cell(pts)
     ok = occ.in_bounds(r, c)
-    pts, r, c = pts[ok], r[ok], c[ok]
+    return pts[ok], r[ok], c[ok]
+
+
+def make_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, frontier_xy: np.ndarray,
+                    params: ValueMapParams) -> Candidates:
+    """P_t: reachable cells on a lattice within candidate_radius, plus snapped frontier centroids."""
+    robot_xy = np.asarray(robot_xy, float)
+    pts, r, c = _lattice(occ, robot_xy, params)
     pts = pts[reachable[r, c]]
     flags = [np.zeros(len(pts), bool)]
     out = [pts]
@@ -250,15 +255,7 @@ def imagined_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, img_
     blocked = ((z > params.imagined_obstacle_z[0]) & (z < params.imagined_obstacle_z[1])) | hazard
     if not floor.any():
         return np.zeros((0, 2))
-    s, R = params.lattice_spacing, params.candidate_radius
-    gx = np.arange(math.floor((robot_xy[0] - R) / s), math.ceil((robot_xy[0] + R) / s) + 1) * s
-    gy = np.arange(math.floor((robot_xy[1] - R) / s), math.ceil((robot_xy[1] + R) / s) + 1) * s
-    X, Y = np.meshgrid(gx, gy)
-    pts = np.stack([X.ravel(), Y.ravel()], -1)
-    pts = pts[np.linalg.norm(pts - robot_xy, axis=1) <= R]
-    r, c = occ.world_to_cell(pts)
-    ok = occ.in_bounds(r, c)
-    pts, r, c = pts[ok], r[ok], c[ok]
+    pts, r, c = _lattice(occ, robot_xy, params)
     unknown = occ.cells[r, c] == UNKNOWN
     pts, r, c = pts[unknown], r[unknown], c[unknown]
     if len(pts) == 0:
