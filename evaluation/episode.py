@@ -15,6 +15,7 @@ import dataclasses
 import math
 import time
 import traceback
+import zlib
 
 import numpy as np
 from pydrake.systems.analysis import Simulator
@@ -54,6 +55,11 @@ class EpisodeConfig:
     world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
     latency: str = "measured"  # "measured" or "fixed:SECONDS" per trajectory (3.0 = the paper's FlashWorld)
     wait: bool = True  # the robot waits for fresh future evidence (paper's simulation protocol)
+
+
+def random_policy_seed(seed: int, scenario_name: str) -> int:
+    """Seed of the `random` policy for one episode: a stable mix of the run seed and the name."""
+    return (int(seed) * 1_000_003 + zlib.crc32(scenario_name.encode())) % (2 ** 31)
 
 
 def navigator_config_for_variant(variant: str, seed: int = 0, *, world_model: str = "layout",
@@ -130,7 +136,10 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
         builder.Connect(scripted.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
         out["variant_note"] = "ground-truth scripted demo (not a navigator)"
     else:
-        nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, cfg.seed, world_model=cfg.world_model,
+        # The random floor draws per episode: seeded by (seed, scenario name), so it does not
+        # STOP at the same decision in every episode of a suite (all share seed 0 by default).
+        nav_seed = cfg.seed if cfg.variant != "random" else random_policy_seed(cfg.seed, scenario.name)
+        nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, nav_seed, world_model=cfg.world_model,
                                                                 latency=cfg.latency, wait=cfg.wait)
         task = make_task(scenario.target, scenario.instruction)
         segmenter = None

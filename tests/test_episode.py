@@ -112,3 +112,11 @@ def test_simulate_cli_writes_the_result_json(tmp_path):
     assert proc.returncode == 1
     r = json.loads(out.read_text())
     assert r["outcome"] == "error" and "scenario rejected" in r["message"]
+
+
+def test_random_policy_seed_differs_per_scenario_and_is_stable():
+    from evaluation.episode import random_policy_seed
+
+    a, b = random_policy_seed(0, "apartment_0001"), random_policy_seed(0, "apartment_0002")
+    assert a != b and a == random_policy_seed(0, "apartment_0001")
+    assert random_policy_seed(1, "apartment_0001") != a and 0 <= a < 2 ** 31
