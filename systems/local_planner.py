@@ -589,6 +589,12 @@ def _push_vertices(path: np.ndarray, win: _Window, preferred: float) -> np.ndarr
     return path
 
 
+def _fine_cell_blocked(view: MapView, xy: np.ndarray, radius: float) -> bool:
+    """Whether the fine cell of ``xy`` lies in the inflation (or outside the map)."""
+    r, c = (int(v) for v in view.cell_of(xy))
+    return bool(inflated_mask(view, r, r + 1, c, c + 1, radius)[0, 0])
+
+
 def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
               params: Go2Params) -> PathPlan:
     """Shortest path from ``start_xy`` to ``goal_xy`` on the inflated grid (see module doc).
@@ -640,9 +646,12 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
             plan = PathPlan(status="ok", detail=found.detail, path=path,
                             cost=found.cost, goal_xy=found.goal_used, cost_bound=L, nodes=nodes)
             short = float(np.hypot(*(np.asarray(found.goal_used) - goal)))
-            if f > 1 and config.fine_fallback and short > config.goal_tolerance:
+            if (f > 1 and config.fine_fallback and short > config.goal_tolerance
+                    and not _fine_cell_blocked(view, goal, radius)):
                 # The coarse grid (a cell is blocked if any fine cell is) can close a passage the
-                # fine grid leaves open: try the fine grid before settling for the snapped goal.
+                # fine grid leaves open: the goal is clear on the fine grid, so try the fine grid
+                # before settling for the snapped goal. (A goal inside the fine inflation would be
+                # snapped there too: no retry.)
                 snapped = (plan, short)
                 continue
             if snapped is not None and short >= snapped[1]:
