@@ -16,6 +16,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
+
+from run_hardware_episode import wait_for  # noqa: E402
 
 
 def start_emulator(scenario: str, domain: int) -> subprocess.Popen:
@@ -23,14 +26,6 @@ def start_emulator(scenario: str, domain: int) -> subprocess.Popen:
                              "--domain", str(domain), "--quiet"], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
 
-
-def wait_for(pred, timeout: float) -> bool:
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
-        if pred():
-            return True
-        time.sleep(0.05)
-    return False
 
 
 def main(argv=None) -> int:

@@ -103,7 +103,8 @@ class LinkMonitor(threading.Thread):
         self._stop.set()
 
 
-def _wait_for(pred, timeout: float) -> bool:
+def wait_for(pred, timeout: float) -> bool:
+    """Polls ``pred`` every 50 ms until it holds (True) or ``timeout`` seconds pass (False)."""
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:
         if pred():
@@ -170,7 +171,7 @@ def run_hardware_episode(args) -> dict:
         feed = station.GetSubsystemByName("camera").camera
         safety = station.GetSubsystemByName("safety")
         t_wait = time.monotonic()
-        up = _wait_for(lambda: link.latest_state() is not None and getattr(feed, "received", 1) > 0, args.startup_timeout)
+        up = wait_for(lambda: link.latest_state() is not None and getattr(feed, "received", 1) > 0, args.startup_timeout)
         out["emulator_startup_s"] = round(time.monotonic() - t_wait, 2)
         if not up:
             raise RuntimeError(f"emulator not up after {args.startup_timeout} s (see {emu_log})")
