@@ -227,8 +227,10 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--executor", default="local", choices=EXECUTORS)
     ap.add_argument("--ray-address", default=None, help="Ray cluster address (e.g. auto, ray://HOST:10001); "
                     "default: a local Ray")
-    ap.add_argument("--episodes-per-worker", type=int, default=1,
-                    help="local executor: episodes a worker process serves before it is replaced (1: a fresh "
+    ap.add_argument("--episodes-per-worker", type=int, default=8,
+                    help="local executor: episodes a worker process serves before it is replaced (default 8: "
+                    "the ~2.5 s interpreter + pydrake start-up was +25-30 %% of the run with a fresh process per "
+                    "episode, +4-7 %% with 8; a raise, crash or timeout still costs only that episode; 1: a fresh "
                     "process per episode)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true")
