@@ -1,12 +1,18 @@
 """Episode runner: one scenario, one variant, to its outcome (DESIGN.md section 6).
 
     result = run_episode(scenario, EpisodeConfig(variant="no_imagination"))
+    result = run_episode(load_hm3d_episode(file, scenes_dir), cfg)   # an HM3D episode (scenes/hm3d.py)
 
 Builds the simulation station and the navigator sub-diagram in one Diagram, advances one
 decision step (0.5 s) at a time until the navigator issues STOP, the base enters a hazard, or
 ``max_steps`` pass, and returns a flat dict of the DESIGN.md metrics plus run information
 (faults by stage, segmenter, world model, ...). Nothing escapes: a failure mid-episode becomes
 outcome "error" with a message and the metrics of what ran.
+
+The world of an episode (:class:`SimWorld`, :func:`sim_world`) is a procedural or file scenario
+(primitives, GT grid and oracle scene all from ``scene_primitives``) or an HM3D episode
+(``scenes.hm3d.Hm3dEpisode``: its category meshes plus collision proxies, the mesh-derived GT grid,
+and its labelled mesh for the oracles).
 
 Only this module (evaluation) reads ground truth; the navigator sees the station's ports.
 """
@@ -55,6 +61,33 @@ class EpisodeConfig:
     world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
     latency: str = "measured"  # "measured" or "fixed:SECONDS" per trajectory (3.0 = the paper's FlashWorld)
     wait: bool = True  # the robot waits for fresh future evidence (paper's simulation protocol)
+    # The world model's config dataclass (registry.config_type(world_model), e.g. a NoisyOracleConfig
+    # of the fidelity sweep); None = the registry's default config.
+    world_model_config: object = None
+
+
+@dataclasses.dataclass(kw_only=True)
+class SimWorld:
+    """What one simulated episode is built from."""
+
+    scenario: Scenario  # start, target, success region, step budget
+    prims: list | None  # station geometry (None: scene_primitives(scenario))
+    nav_grid: object  # scenes.grid.NavGrid: ground truth (reachability, shortest path, SPL)
+    oracle_scene: object  # what the simulation-only oracle world models ray-cast
+
+
+def sim_world(scene, robot_radius: float) -> SimWorld:
+    """The :class:`SimWorld` of a Scenario or of an ``scenes.hm3d.Hm3dEpisode``."""
+    if isinstance(scene, Scenario):
+        return SimWorld(scenario=scene, prims=None, nav_grid=build_nav_grid(scene, robot_radius=robot_radius),
+                        oracle_scene=scene)
+    from scenes.hm3d import Hm3dEpisode
+
+    if isinstance(scene, Hm3dEpisode):
+        grid = scene.nav_grid(robot_radius=robot_radius)
+        return SimWorld(scenario=scene.scenario, prims=scene.sim_primitives(grid), nav_grid=grid,
+                        oracle_scene=scene.mesh)
+    raise TypeError(f"run_episode takes a Scenario or an Hm3dEpisode, not {type(scene).__name__}")
 
 
 def random_policy_seed(seed: int, scenario_name: str) -> int:
@@ -101,12 +134,13 @@ def _base_result(scenario: Scenario, cfg: EpisodeConfig) -> dict:
                 wait_ratio=0.0, waypoint_change_rate=0.0, message="")
 
 
-def run_episode(scenario: Scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, record: str | None = None,
+def run_episode(scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, record: str | None = None,
                 realtime_rate: float = 0.0) -> dict:
-    """Runs one episode; returns the result dict (never raises for failures inside the episode)."""
+    """Runs one episode of a Scenario or an ``scenes.hm3d.Hm3dEpisode``; returns the result dict
+    (never raises for failures inside the episode)."""
     cfg = cfg or EpisodeConfig()
     wall0 = time.perf_counter()
-    out = _base_result(scenario, cfg)
+    out = _base_result(getattr(scenario, "scenario", scenario), cfg)
     try:
         return _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate)
     except Exception as e:  # noqa: BLE001 - an episode failure is a result, not a crash
@@ -115,9 +149,11 @@ def run_episode(scenario: Scenario, cfg: EpisodeConfig | None = None, *, meshcat
         return out
 
 
-def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
+def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
     go2 = load_go2_params()
-    gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=go2.planning_radius))
+    world = sim_world(scene, go2.planning_radius)
+    scenario = world.scenario
+    gt = GroundTruth.build(scenario, world.nav_grid)
     station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height,
                                                                    color_scale=cfg.color_scale,
                                                                    color_mode=cfg.color_mode))
@@ -126,7 +162,8 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
         meshcat = MakeLocalMeshcat()
 
     builder = DiagramBuilder()
-    station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, config=station_cfg, meshcat=meshcat))
+    station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, config=station_cfg, meshcat=meshcat,
+                                                                     prims=world.prims))
     nav = None
     scripted = None
     if cfg.variant == "scripted":
@@ -148,7 +185,13 @@ def _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
             segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
         elif cfg.segmenter != "ground_truth":
             raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
-        nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav", scenario=scenario)
+        world_model = None
+        if nav_cfg.use_favm and cfg.world_model_config is not None:
+            from systems.world_models.registry import make_world_model
+            world_model = make_world_model(nav_cfg.world_model, cfg.world_model_config, world.oracle_scene)
+            out["world_model_config"] = dataclasses.asdict(cfg.world_model_config)
+        nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav", world_model=world_model,
+                           scenario=world.oracle_scene)
         rgbd_port, pose_port = station.GetOutputPort("rgbd"), station.GetOutputPort("X_WB")
         if cfg.faults:
             from systems.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault

@@ -67,6 +67,9 @@ class EpisodeSpec:
     scene_sha: str = ""  # the scene's geometry hash in the manifest; a mismatch is an error
     # (key, value) pairs of the world model's config dataclass (e.g. the noisy_oracle sweep).
     world_model_config: tuple = ()
+    # HM3D episodes: the folder their scene_id is relative to (habitat's scenes_dir); "" = next to
+    # the episode file or the working directory. Where the data lies, not part of the episode's key.
+    scenes_dir: str = ""
 
     @property
     def condition(self) -> str:
@@ -92,11 +95,16 @@ def _fmt_value(v) -> str:
 # The episode function (runs inside a worker).
 
 def load_spec_scenario(spec: EpisodeSpec):
+    """The spec's world: a Scenario, or an ``scenes.hm3d.Hm3dEpisode`` for "hm3d:FILE#INDEX"."""
     from scenes.scenario import load_scenario
 
     if spec.scenario.startswith("hm3d:"):
-        raise ValueError("HM3D episodes cannot be run yet: evaluation/episode.py builds the station from "
-                         "scenario primitives, not from an HM3D mesh (scenes/hm3d.py Hm3dEpisode)")
+        from scenes.hm3d import load_hm3d_episode
+
+        file, _, index = spec.scenario[len("hm3d:"):].rpartition("#")
+        if not file or not index.isdigit():
+            raise ValueError(f"HM3D episode {spec.scenario!r}: expected hm3d:FILE#INDEX")
+        return load_hm3d_episode(file, spec.scenes_dir or None, index=int(index))
     if ":" in spec.scenario and not Path(spec.scenario).exists():
         family, seed = spec.scenario.split(":")
         from scenes.generator import generate  # evaluation may call the generator; the navigator never does
@@ -106,9 +114,13 @@ def load_spec_scenario(spec: EpisodeSpec):
 
 def apply_episode(sc, spec: EpisodeSpec):
     """The scenario with the manifest's start / target applied (validated again); raises
-    ValueError if the scene is not the one the manifest was made from."""
+    ValueError if the scene is not the one the manifest was made from. An HM3D episode gets them
+    applied to its scenario."""
     from evaluation.suites import scene_hash
-    from scenes.scenario import Pose2, dump_scenario, parse_scenario
+    from scenes.scenario import Pose2, Scenario, dump_scenario, parse_scenario
+
+    if not isinstance(sc, Scenario):  # scenes.hm3d.Hm3dEpisode
+        return dataclasses.replace(sc, scenario=apply_episode(sc.scenario, spec))
 
     if spec.scene_sha and scene_hash(sc) != spec.scene_sha:
         raise ValueError(f"scenario {spec.scenario} no longer matches the suite manifest (scene hash "
@@ -126,20 +138,13 @@ def apply_episode(sc, spec: EpisodeSpec):
     return parse_scenario(dump_scenario(dataclasses.replace(sc, **changes)), str(src) if src else "<string>")
 
 
-@contextlib.contextmanager
-def world_model_config_override(name: str, overrides: dict):
-    """Within the block, the registry builds world model ``name`` with ``overrides`` applied to its
-    default config when it is asked for the default (config None).
-
-    EpisodeConfig / NavigatorConfig carry the world model by name only (the navigator calls
-    ``registry.make_world_model(name, None, scenario)``), so this is how a worker runs one episode
-    with, e.g., another noisy_oracle miss rate. The worker runs one episode at a time; the
-    factory is restored afterwards. Records in ``applied`` whether a model was built with it."""
+def world_model_config_of(name: str, overrides: dict):
+    """The config dataclass of world model ``name``: its default with ``overrides`` applied (None
+    without overrides: the registry's default). Raises ValueError for a field it does not have."""
     from systems.world_models import registry
 
     if not overrides:
-        yield {}
-        return
+        return None
     schema = registry.config_type(name)
     if schema is None:
         raise ValueError(f"world model {name!r} has no config to override")
@@ -147,21 +152,7 @@ def world_model_config_override(name: str, overrides: dict):
     bad = sorted(set(overrides) - fields)
     if bad:
         raise ValueError(f"{name} config has no field(s) {bad}; known: {sorted(fields)}")
-    cfg = dataclasses.replace(schema(), **overrides)
-    base = registry.make_world_model
-    state = {"applied": 0}
-
-    def make(n, config=None, scenario=None):
-        if config is None and str(n).strip().lower().replace("-", "_") == name:
-            config = cfg
-            state["applied"] += 1
-        return base(n, config, scenario)
-
-    registry.make_world_model = make
-    try:
-        yield state
-    finally:
-        registry.make_world_model = base
+    return dataclasses.replace(schema(), **overrides)
 
 
 def run_spec(spec: EpisodeSpec) -> dict:
@@ -174,11 +165,11 @@ def run_spec(spec: EpisodeSpec) -> dict:
         cfg = EpisodeConfig(variant=spec.variant, max_steps=spec.max_steps, width=spec.width, height=spec.height,
                             seed=spec.seed, **dict(spec.extra))
         if spec.variant in IMAGINATION_VARIANTS or spec.world_model != "none":
-            cfg = dataclasses.replace(cfg, world_model=spec.world_model)
-        with world_model_config_override(spec.world_model, dict(spec.world_model_config)) as state:
-            r = run_episode(sc, cfg)
+            cfg = dataclasses.replace(cfg, world_model=spec.world_model, world_model_config=world_model_config_of(
+                spec.world_model, dict(spec.world_model_config)))
+        r = run_episode(sc, cfg)
         if spec.world_model_config:
-            r["world_model_config_applied"] = bool(state.get("applied"))
+            r["world_model_config_applied"] = "world_model_config" in r
     except Exception as e:  # noqa: BLE001 - recorded, never raised
         r = dict(outcome="error", success=False, spl=0.0, dtg_m=float("nan"), message=f"{type(e).__name__}: {e}",
                  traceback=traceback.format_exc(limit=6), wall_time_s=time.perf_counter() - t0)

@@ -6,7 +6,7 @@
 
 An episode is (scenario, start, target): ``scenario`` is ``"FAMILY:SEED"`` (the procedural
 generator, deterministic by (family, seed)), a scenario file path (a folder suite), or
-``"hm3d:FILE#INDEX"`` (an HM3D/Habitat ObjectNav episode; listed only, see below). The manifest
+``"hm3d:FILE#INDEX"`` (an HM3D/Habitat ObjectNav episode, see below). The manifest
 stores each episode's start pose, target and instruction, plus a hash of the scene geometry, so
 that a later run (another variant, a resumed run, another machine) provably sees the same
 episodes: the runner applies the manifest's start and target and records an error if the scene
@@ -17,9 +17,9 @@ Suites (:data:`SUITES`): ``objectnav`` (the apartment family; ``apartment`` is a
 A folder of scenario YAML files is a suite named after the folder (one episode per file, sorted
 by name). ``hm3d:EPISODES.json.gz`` lists the episodes of a habitat-lab ObjectNav-v1 episode file
 (fields as ``scenes/hm3d.py`` reads them); HM3D is licensed and not shipped, so a missing file is
-a clear :class:`SuiteError`. Running HM3D episodes needs the episode's mesh primitives and
-navigation grid in ``evaluation/episode.py`` (not wired yet), so ``scripts/evaluate.py`` only
-writes their manifest.
+a clear :class:`SuiteError`. The runner loads each HM3D episode with ``scenes.hm3d.load_hm3d_episode``
+(scene files relative to ``scripts/evaluate.py --hm3d-scenes DIR``) and runs it like any other
+(``evaluation.episode.sim_world``); its ``scene_sha`` is empty (the scan is not hashed).
 
 Everything here is a pure function of its inputs except the ``write``/``load`` helpers; errors are
 :class:`SuiteError` (a ``ValueError``) whose message names the file and the field.

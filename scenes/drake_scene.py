@@ -7,7 +7,8 @@ open3d ray-casts and what the grid forbids always agree.
 Each primitive gets
 - a visual geometry with an illustration role (Meshcat, coloured by category) and a perception
   role (the render engine) whose render label is the category id, so label images carry
-  category ids (SCENARIO_FORMAT.md);
+  category ids (SCENARIO_FORMAT.md); none when ``Primitive.visual`` is false (the collision-only
+  proxies of an HM3D scene, which are never drawn);
 - a collision geometry when ``Primitive.collision`` is true (walls, objects, clutter). The floor
   and pit bottoms have none: the Go2 base moves on a planar joint and never needs them.
 
@@ -39,7 +40,7 @@ from pydrake.geometry import (
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
-from scenes.geometry import Primitive, scene_primitives
+from scenes.geometry import Primitive, obj_text, scene_primitives
 from scenes.scenario import Scenario
 
 # Friction between the robot body and the scene: a plastic shell sliding on painted walls.
@@ -103,13 +104,7 @@ def merged_mesh_file(prims: list[Primitive], cache_dir: str | Path | None = None
     from scenes.mesh import build_mesh  # noqa: PLC0415 - open3d is only needed here
 
     m = build_mesh(prims)
-    v, t = np.asarray(m.vertices, float), np.asarray(m.triangles, int)
-    n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])  # face normals (Drake needs some)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in v]
-    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in n]
-    lines += [f"f {a + 1}//{k + 1} {b + 1}//{k + 1} {c + 1}//{k + 1}" for k, (a, b, c) in enumerate(t)]
-    text = "\n".join(lines) + "\n"
+    text = obj_text(m.vertices, m.triangles)
     folder = Path(cache_dir) if cache_dir else Path(tempfile.gettempdir()) / "schrodinger_nav_meshes"
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / f"{hashlib.sha1(text.encode()).hexdigest()[:20]}.obj"
@@ -144,11 +139,12 @@ def AddScene(plant: MultibodyPlant, scenario: Scenario,
     for p in prims:
         shape = primitive_shape(p)
         X_WG = RigidTransform(np.asarray(p.X_WG, float))
-        merge = merge_perception and p.shape != "mesh"
+        merge = merge_perception and p.shape != "mesh" and p.visual
         if merge:
             merged[int(p.category_id)].append(p)
-        vid = plant.RegisterVisualGeometry(world, _visual_instance(p, shape, perception_role=not merge))
-        ids.labels[vid] = (int(p.category_id), p.name)
+        if p.visual:
+            vid = plant.RegisterVisualGeometry(world, _visual_instance(p, shape, perception_role=not merge))
+            ids.labels[vid] = (int(p.category_id), p.name)
         if p.collision:
             cid = plant.RegisterCollisionGeometry(world, X_WG, shape, f"{p.name}/collision",
                                                   SCENE_FRICTION)

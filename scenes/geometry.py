@@ -40,6 +40,9 @@ class Primitive:
     instance: int = -1  # index into scenario.objects, or -1 for structure / hazards
     collision: bool = True
     mesh_path: str | None = None
+    # False: collision geometry only, never drawn or ray-cast (the collision proxies an HM3D scene
+    # gets from its navigability grid, scenes/hm3d.hm3d_collision_primitives).
+    visual: bool = True
 
     def z_range(self) -> tuple[float, float]:
         """World z extent (conservative for rotated shapes: assumes z-axis rotation only)."""
@@ -250,3 +253,21 @@ def scene_primitives(sc: Scenario) -> list[Primitive]:
     for k, o in enumerate(sc.objects):
         prims.extend(object_parts(o, k, base_dir))
     return prims
+
+
+def obj_text(vertices, triangles) -> str:
+    """A Wavefront OBJ of a triangle mesh with one normal per face (``f a//k b//k c//k``): Drake's
+    VTK renderer refuses an OBJ without normals, and face normals shade flat triangles exactly."""
+    import io
+
+    v = np.asarray(vertices, float).reshape(-1, 3)
+    t = np.asarray(triangles, np.int64).reshape(-1, 3)
+    n = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    k = np.arange(1, len(t) + 1)
+    buf = io.StringIO()
+    np.savetxt(buf, v, fmt="v %.6f %.6f %.6f")
+    np.savetxt(buf, n, fmt="vn %.6f %.6f %.6f")
+    np.savetxt(buf, np.stack([t[:, 0] + 1, k, t[:, 1] + 1, k, t[:, 2] + 1, k], axis=1), fmt="f %d//%d %d//%d %d//%d")
+    return buf.getvalue()
+

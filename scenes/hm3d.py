@@ -55,12 +55,19 @@ the mesh builder (``scenes.mesh.scenario_mesh``) and the GT grid (``scenes.grid.
 An HM3D scenario's ``objects`` are only the goal footprints (for the success region), so never feed
 an HM3D scenario to ``scene_primitives``. Use instead:
 
-- Drake: ``AddScene(plant, ep.scenario, prims=ep.primitives)`` (one visual-only OBJ mesh per
-  category; see :func:`hm3d_primitives` for why they have no collision geometry);
+- Drake: ``AddScene(plant, ep.scenario, prims=ep.sim_primitives(grid))``: one visual-only OBJ mesh
+  per category (see :func:`hm3d_primitives` for why they have no collision geometry) plus
+  collision-only boxes over the GT grid's obstacles (:func:`hm3d_collision_primitives`), so walls
+  stop the simulated base;
 - ray casting / rendering / oracle: ``SceneRaycaster(ep.mesh)`` (``ep.mesh`` keeps HM3D instance ids,
   which ``build_mesh(ep.primitives)`` would not);
 - ground truth: ``GroundTruth.build(ep.scenario, ep.nav_grid(robot_radius=...))`` (:func:`hm3d_nav_grid`;
   ``build_nav_grid`` would use the meshes' bounding boxes and block almost everything).
+
+``evaluation.episode.run_episode(ep, cfg)`` does all three (:func:`evaluation.episode.sim_world`).
+The colour image of an HM3D episode is the sensor's label-shaded stand-in: the ``.basis.glb``
+textures (Basis Universal) are not decoded, so a colour-reading segmenter sees flat category
+shades, not HM3D's photographs; the ground-truth segmenter reads the label image and is unaffected.
 
 Errors: anything malformed (gzip, JSON, a missing or mistyped field, a missing scene file, an
 unparsable ``.semantic.txt`` line, an unreadable glb) raises :class:`Hm3dError` (a ``ValueError``)
@@ -82,7 +89,7 @@ import numpy as np
 from scipy import ndimage
 
 from scenes import categories
-from scenes.geometry import Primitive, pose_xyz_yaw
+from scenes.geometry import Primitive, obj_text, pose_xyz_yaw
 from scenes.grid import GROUND_CLEARANCE, NavGrid, make_spec
 from scenes.mesh import LabelledMesh
 from scenes.scenario import (
@@ -485,6 +492,11 @@ class Hm3dEpisode:
     def habitat_to_world(self, p_H) -> np.ndarray:
         return habitat_to_world(p_H, self.z_offset)
 
+    def sim_primitives(self, grid: NavGrid) -> list[Primitive]:
+        """What the simulated station registers: the visual-only category meshes plus the
+        collision-only proxies over ``grid``'s obstacles (:func:`hm3d_collision_primitives`)."""
+        return list(self.primitives) + hm3d_collision_primitives(grid, floor_z=self.floor_z)
+
 
 def _resolve_scene(episode_file: Path, scenes_dir, scene_id: str, where: str) -> Path:
     sid = scene_id
@@ -502,7 +514,8 @@ def _resolve_scene(episode_file: Path, scenes_dir, scene_id: str, where: str) ->
     tried = ", ".join(dict.fromkeys(str(c) for c in cands))
     raise Hm3dError(episode_file, f"{where}.scene_id",
                     f"scene file {scene_id!r} not found (tried: {tried}); pass scenes_dir= the folder "
-                    "that holds the scene datasets (the path habitat's scenes_dir points at)")
+                    "that holds the scene datasets (the path habitat's scenes_dir points at; "
+                    "scripts/evaluate.py --hm3d-scenes DIR)")
 
 
 def _semantic_paths(scene_path: Path) -> tuple[Path, Path]:
@@ -801,10 +814,7 @@ def load_hm3d_episode(episode_file, scenes_dir=None, *, index: int = 0, episode_
 # Drake primitives.
 
 def _write_obj(path: Path, V: np.ndarray, T: np.ndarray) -> None:
-    with open(path, "w") as f:
-        f.write("# written by scenes/hm3d.py\n")
-        np.savetxt(f, V, fmt="v %.6f %.6f %.6f")
-        np.savetxt(f, T + 1, fmt="f %d %d %d")
+    Path(path).write_text("# written by scenes/hm3d.py\n" + obj_text(V, T))
 
 
 def hm3d_primitives(mesh: LabelledMesh, out_dir) -> list[Primitive]:
@@ -832,6 +842,58 @@ def hm3d_primitives(mesh: LabelledMesh, out_dir) -> list[Primitive]:
                                X_WG=pose_xyz_yaw(origin[0], origin[1], origin[2], 0.0),
                                category_id=int(cid), color=cat.color, name=f"hm3d_{cat.name}",
                                instance=-1, collision=False, mesh_path=str(path)))
+    return prims
+
+
+def grid_rectangles(mask: np.ndarray) -> list[tuple[int, int, int, int]]:
+    """Axis-aligned rectangles ``(row0, col0, row1, col1)`` (end-exclusive) that exactly cover the
+    True cells of ``mask`` without overlap: each row's runs, grown downward while the rows below
+    hold the same run (greedy; far fewer boxes than cells for walls and open outside space)."""
+    mask = np.asarray(mask, bool)
+    rows = mask.shape[0]
+    used = np.zeros_like(mask)
+    out = []
+    for r in range(rows):
+        free = mask[r] & ~used[r]
+        if not free.any():
+            continue
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], free.astype(np.int8), [0]])))
+        for a, b in zip(edges[::2], edges[1::2]):
+            r1 = r + 1
+            while r1 < rows and mask[r1, a:b].all() and not used[r1, a:b].any():
+                r1 += 1
+            used[r:r1, a:b] = True
+            out.append((r, int(a), r1, int(b)))
+    return out
+
+
+def hm3d_collision_primitives(grid: NavGrid, *, floor_z: float = 0.0, band: float = 0.5,
+                              z_lo: float = GROUND_CLEARANCE, z_hi: float = BLOCKING_HEIGHT) -> list[Primitive]:
+    """Collision-only boxes (``visual=False``) over the obstacle cells of an HM3D GT grid.
+
+    :func:`hm3d_primitives` gives HM3D geometry no collision (a mesh's convex hull would fill a
+    room), so without these the simulated Go2 would drive through walls. The boxes cover every
+    non-floor or blocked cell within ``band`` of open floor (farther cells can only be reached
+    through nearer ones; 0.5 m > the 0.38 m the body reaches from its centre), merged into
+    rectangles (:func:`grid_rectangles`), from ``z_lo`` to ``z_hi`` above ``floor_z`` (the height
+    band the grid calls blocking, which the body box spans). A contact with one counts as a
+    collision (category ``wall``; the monitor does not tell walls from furniture here).
+    """
+    obstacle = ~grid.floor | grid.blocked
+    open_floor = grid.floor & ~grid.blocked
+    if not open_floor.any():
+        return []
+    near = ndimage.distance_transform_edt(~open_floor) * grid.spec.resolution <= band
+    res = grid.spec.resolution
+    wall = categories.by_id(categories.id_of("wall"))
+    prims = []
+    for k, (r0, c0, r1, c1) in enumerate(grid_rectangles(obstacle & near)):
+        x0, y0 = grid.spec.origin[0] + c0 * res, grid.spec.origin[1] + r0 * res
+        lx, ly = (c1 - c0) * res, (r1 - r0) * res
+        prims.append(Primitive(shape="box", size=(lx, ly, z_hi - z_lo),
+                               X_WG=pose_xyz_yaw(x0 + lx / 2, y0 + ly / 2, floor_z + (z_lo + z_hi) / 2, 0.0),
+                               category_id=wall.id, color=wall.color, name=f"hm3d_proxy_{k}",
+                               collision=True, visual=False))
     return prims
 
 

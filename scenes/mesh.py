@@ -46,6 +46,8 @@ def build_mesh(prims: list[Primitive]) -> LabelledMesh:
     verts, tris, cats, insts, cols = [], [], [], [], []
     offset = 0
     for p in prims:
+        if not p.visual:  # a collision-only proxy is never seen
+            continue
         m = _primitive_mesh(p)
         v = np.asarray(m.vertices)
         t = np.asarray(m.triangles, dtype=np.int32)

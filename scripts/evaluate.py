@@ -7,7 +7,7 @@
     python scripts/evaluate.py --suite objectnav --executor ray --ray-address auto --out out/objectnav
 
 Suites (evaluation/suites.py): objectnav (= apartment), occlusion, unknown_risk (seeds 0-49, or
---seeds), a folder of scenario files, or hm3d:EPISODES.json.gz (manifest only). The episode list
+--seeds), a folder of scenario files, or hm3d:EPISODES.json.gz (with --hm3d-scenes). The episode list
 is written once to DIR/manifest.json (or taken from --manifest) and reused by every later run
 into DIR, so every variant sees the same episodes; --episodes N runs the first N.
 
@@ -130,7 +130,8 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
                 max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
                 extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat)),
                 start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
-                instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point))
+                instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
+                scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else ""))
     return specs
 
 
@@ -215,6 +216,9 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--episodes", type=int, default=None, help="run the first N episodes of the suite")
     ap.add_argument("--manifest", default=None, help="use this suite manifest (copied to DIR/manifest.json)")
     ap.add_argument("--manifest-only", action="store_true", help="write DIR/manifest.json and exit")
+    ap.add_argument("--hm3d-scenes", default="", metavar="DIR",
+                    help="HM3D suites: the folder the episodes' scene_id is relative to (habitat's "
+                    "scenes_dir, e.g. data/scene_datasets); default: next to the episode file")
     ap.add_argument("--variants", default="no_imagination")
     ap.add_argument("--world-model", default="auto", help="auto | comma list of layout, oracle, noisy_oracle, none, "
                     "remote (imagination variants only)")
@@ -280,10 +284,8 @@ def run(args) -> int:
     if args.episodes is not None:
         episodes = select_episodes(type(manifest)(suite=manifest.suite, source=manifest.source,
                                                   episodes=tuple(episodes)), args.episodes)
-    if any(e.scenario.startswith(HM3D_PREFIX) for e in episodes):
-        raise UsageError("HM3D episodes are listed in the manifest but cannot be run yet: evaluation/episode.py "
-                         "builds the station from scenario primitives, not from an HM3D mesh (scenes/hm3d.py); "
-                         "use --manifest-only")
+    if args.hm3d_scenes and not Path(args.hm3d_scenes).is_dir():
+        raise UsageError(f"--hm3d-scenes {args.hm3d_scenes}: not a folder")
     args.suite_name = args.suite if args.suite in SUITES else manifest.suite
     specs = build_specs(args, episodes)
     if args.executor == "ray":

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 from evaluation.runner import (EpisodeSpec, ExecutorError, apply_episode, pending_specs, read_results, run_spec,
-                               run_specs, world_model_config_override)
+                               run_specs, world_model_config_of)
 from evaluation.suites import (SuiteError, build_manifest, load_manifest, manifest_from_json, manifest_to_json,
                                parse_seeds, resolve_manifest, scene_hash, select_episodes)
 from scenes.scenario import load_scenario
@@ -183,7 +183,12 @@ def test_hm3d_suite_lists_episodes_or_says_the_data_is_missing(tmp_path):
     assert e.start_xy == pytest.approx((1.0, 2.0)) and e.start_yaw_deg == pytest.approx(90.0)
     ev = load_evaluate()
     assert ev.main(["--suite", f"hm3d:{f}", "--out", str(tmp_path / "o"), "--manifest-only"]) == 0
-    assert ev.main(["--suite", f"hm3d:{f}", "--out", str(tmp_path / "o"), "--resume"]) == 2
+    # Running it without the scene files records each episode as an error that says what is missing
+    # (tests/test_hm3d_episode.py runs a complete HM3D scene).
+    assert ev.main(["--suite", f"hm3d:{f}", "--out", str(tmp_path / "o"), "--resume", "--no-report"]) == 0
+    (row,) = [json.loads(line) for line in (tmp_path / "o" / "results.jsonl").read_text().splitlines()]
+    assert row["outcome"] == "error" and "TEEsavR23oF.basis.glb' not found" in row["message"]
+    assert "scenes_dir" in row["message"]
 
 
 # ---- CLI input errors: one line, exit code 2 ---------------------------------------------------
@@ -237,20 +242,23 @@ def test_specs_sweep_and_world_models(tmp_path):
                                                   "miss_rate=1,latency=fixed:3"]
 
 
-def test_world_model_config_override_reaches_the_registry():
+def test_world_model_config_reaches_the_episode_world_model():
+    from evaluation.episode import EpisodeConfig, run_episode
     from scenes.scenario import parse_scenario
-    from systems.world_models import registry
+    from systems.world_models.oracle import NoisyOracleConfig
 
-    sc = parse_scenario(ROOM.format(name="r", yaw=0, cat_y=2.0))
-    base = registry.make_world_model
-    with world_model_config_override("noisy_oracle", {"miss_rate": 0.9, "hallucination_rate": 0.0}) as state:
-        wm = registry.make_world_model("noisy_oracle", None, sc)
-        other = registry.make_world_model("oracle", None, sc)
-    assert registry.make_world_model is base and state["applied"] == 1
-    assert wm.noise.miss_rate == 0.9 and wm.noise.hallucination_rate == 0.0 and other.name == "oracle"
+    cfg = world_model_config_of("noisy_oracle", {"miss_rate": 0.9, "hallucination_rate": 0.0})
+    assert isinstance(cfg, NoisyOracleConfig) and cfg.miss_rate == 0.9 and cfg.hallucination_rate == 0.0
+    assert world_model_config_of("noisy_oracle", {}) is None  # the registry's default
     with pytest.raises(ValueError, match="no field"):
-        with world_model_config_override("noisy_oracle", {"nonsense": 1.0}):
-            pass
+        world_model_config_of("noisy_oracle", {"nonsense": 1.0})
+    with pytest.raises(ValueError, match="no config"):
+        world_model_config_of("none", {"miss_rate": 0.5})
+    sc = parse_scenario(ROOM.format(name="r", yaw=0, cat_y=2.0))
+    r = run_episode(sc, EpisodeConfig(variant="full", world_model="noisy_oracle", world_model_config=cfg,
+                                      max_steps=1, width=64, height=48))
+    assert r["outcome"] != "error", r.get("message")
+    assert r["world_model_config"]["miss_rate"] == 0.9 and r["world_model"] == "noisy_oracle"
 
 
 def test_progress_postfix_without_a_terminal():
