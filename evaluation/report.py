@@ -212,8 +212,20 @@ def _settings_line(results: list[dict]) -> str:
     return "settings: " + ", ".join(parts)
 
 
-def render_report(results: list[dict], summary: dict | None = None, plots: list[str] = ()) -> str:
-    """report.md's text (pure)."""
+def provenance_line(runs: list[dict]) -> str:
+    """Which code produced the results: the commits of the evaluate.py invocations (runs.jsonl)."""
+    if not runs:
+        return "code: not recorded (no runs.jsonl)"
+    by = defaultdict(int)
+    for r in runs:
+        c = str(r.get("commit") or "unknown")[:10]
+        by[c + (" (modified checkout)" if r.get("modified") else "")] += 1
+    return "code: " + ", ".join(f"commit {c} ({n} invocation{'s' if n > 1 else ''})" for c, n in sorted(by.items()))
+
+
+def render_report(results: list[dict], summary: dict | None = None, plots: list[str] = (),
+                  runs: list[dict] | None = None) -> str:
+    """report.md's text (pure). ``runs``: the lines of runs.jsonl, for the provenance line."""
     results = latest_results(results)
     summary = summarize_results(results) if summary is None else summary
     suites = sorted({str(r.get("suite", "")) for r in results})
@@ -228,6 +240,8 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
              "as a failure. `oracle` / `noisy_oracle` are simulation-only upper bounds (they read the true scene); "
              "`layout` is a geometric layout prior, not a generative model.", "",
              _settings_line(results), ""]
+    if runs is not None:
+        lines += [provenance_line(runs), ""]
     ns = {s["n"] for s in summary.values()}
     if len(ns) > 1:
         lines += [f"Note: the groups have different episode counts ({', '.join(str(n) for n in sorted(ns))}); "
@@ -390,7 +404,7 @@ def write_report(out_dir: Path, *, plots: bool = True, markdown: bool = True) ->
                 (pdir / name).unlink()  # a stale plot of an earlier run would mislead
         written += plot_paths
     if markdown:
-        text = render_report(results, summary, [str(p) for p in plot_paths])
+        text = render_report(results, summary, [str(p) for p in plot_paths], runs=read_results(out_dir / "runs.jsonl"))
         if plot_errors:
             text += "\nPlots that failed: " + "; ".join(plot_errors) + "\n"
         (out_dir / "report.md").write_text(text)

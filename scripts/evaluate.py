@@ -17,7 +17,8 @@ variants) applies to the imagination variants only; the others do not use a worl
 once. --sweep runs the imagination variants with noisy_oracle over a grid of its miss (drop) and
 hallucination rates (default miss_rate=0,0.3,0.6;hallucination_rate=0,0.5,1).
 
-Writes DIR/results.jsonl (one line per finished episode; --resume skips what is there),
+Writes DIR/runs.jsonl (one line per invocation: time, arguments, code commit and whether the
+checkout was modified), DIR/results.jsonl (one line per finished episode; --resume skips what is there),
 DIR/summary.json, DIR/summary.md, DIR/report.md and DIR/plots/ (evaluation/report.py;
 regenerate with scripts/report.py DIR). Exit code 2 for bad arguments (unknown suite, variant,
 world model, malformed manifest, Ray missing).
@@ -25,12 +26,17 @@ world model, malformed manifest, Ray missing).
 
 import argparse
 import dataclasses
+import datetime
 import itertools
+import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
 
 from evaluation.runner import (EXECUTORS, EpisodeSpec, ExecutorError, import_ray, read_results,  # noqa: E402
                                run_specs)
@@ -133,6 +139,30 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
                 instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
                 scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else ""))
     return specs
+
+
+def code_version(repo: Path = REPO) -> dict:
+    """The checkout's commit and whether tracked files differ from it ("" / None outside git)."""
+    def git(*a):
+        return subprocess.run(["git", "-C", str(repo), *a], capture_output=True, text=True, timeout=10)
+
+    try:
+        head = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return dict(commit="", modified=None)
+    if head.returncode != 0:
+        return dict(commit="", modified=None)
+    return dict(commit=head.stdout.strip(), modified=bool(dirty.stdout.strip()) if dirty.returncode == 0 else None)
+
+
+def log_invocation(out: Path, args, n_specs: int, n_todo: int) -> None:
+    """Appends this run's provenance to OUT/runs.jsonl (which results came from which code)."""
+    doc = dict(started_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+               args={k: v for k, v in vars(args).items() if k != "suite_name"}, specs=n_specs, to_run=n_todo,
+               cpus=os.cpu_count(), **code_version())
+    with open(Path(out) / "runs.jsonl", "a") as f:
+        f.write(json.dumps(doc, default=str) + "\n")
 
 
 def _is_float(s: str) -> bool:
@@ -298,6 +328,7 @@ def run(args) -> int:
           f"({args.executor} executor)", flush=True)
     prog = Progress(todo, [r for r in prior if r.get("key") in done],
                     bar={"auto": None, "bar": True, "lines": False}[args.progress])
+    log_invocation(out, args, len(specs), todo)
     t0 = time.time()
     try:
         run_specs(specs, out, workers=args.workers, timeout_s=args.timeout, resume=args.resume, progress=prog,

@@ -143,6 +143,16 @@ def test_several_suites_are_kept_apart():
     assert "not run" in table1(s, "objectnav") and "not run" in table2(s, "layout", "occlusion")
 
 
+def test_provenance_line_names_the_commits():
+    rs = [_line("no_imagination", 0, True)]
+    runs = [dict(commit="a" * 40, modified=False), dict(commit="a" * 40, modified=False),
+            dict(commit="b" * 40, modified=True)]
+    md = render_report(rs, runs=runs)
+    assert "code: commit aaaaaaaaaa (2 invocations), commit bbbbbbbbbb (modified checkout) (1 invocation)" in md
+    assert "code: not recorded (no runs.jsonl)" in render_report(rs, runs=[])
+    assert "code:" not in render_report(rs)
+
+
 def test_report_script(results_dir, tmp_path):
     p = subprocess.run([sys.executable, str(ROOT / "scripts/report.py"), str(results_dir)], capture_output=True,
                        text=True, timeout=120)

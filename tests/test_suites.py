@@ -189,6 +189,10 @@ def test_hm3d_suite_lists_episodes_or_says_the_data_is_missing(tmp_path):
     (row,) = [json.loads(line) for line in (tmp_path / "o" / "results.jsonl").read_text().splitlines()]
     assert row["outcome"] == "error" and "TEEsavR23oF.basis.glb' not found" in row["message"]
     assert "scenes_dir" in row["message"]
+    # Each invocation that runs episodes leaves its provenance (code commit, arguments).
+    (run,) = [json.loads(line) for line in (tmp_path / "o" / "runs.jsonl").read_text().splitlines()]
+    assert run["args"]["resume"] is True and run["specs"] == 1 and run["to_run"] == 1
+    assert len(run["commit"]) in (0, 40) and run["modified"] in (True, False, None)
 
 
 # ---- CLI input errors: one line, exit code 2 ---------------------------------------------------
