@@ -64,6 +64,10 @@ class EpisodeConfig:
     # The world model's config dataclass (registry.config_type(world_model), e.g. a NoisyOracleConfig
     # of the fidelity sweep); None = the registry's default config.
     world_model_config: object = None
+    # Record what the navigator sees and commands into this folder (systems/recording.py; replay
+    # with scripts/replay.py); "" = no recording. record_metadata goes into its header.json.
+    record_data: str = ""
+    record_metadata: dict = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -141,15 +145,25 @@ def run_episode(scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, rec
     cfg = cfg or EpisodeConfig()
     wall0 = time.perf_counter()
     out = _base_result(getattr(scenario, "scenario", scenario), cfg)
+    connect, hook = ConnectNavigator, None
+    if cfg.record_data:
+        from systems.recording import RecordingHook
+        connect = hook = RecordingHook(ConnectNavigator, cfg.record_data, dict(cfg.record_metadata))
+    result = out
     try:
-        return _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate)
+        result = _run(scenario, cfg, out, wall0, meshcat, record, realtime_rate, connect)
     except Exception as e:  # noqa: BLE001 - an episode failure is a result, not a crash
         out.update(outcome="error", message=f"{type(e).__name__}: {e}",
                    traceback=traceback.format_exc(limit=8), wall_time_s=time.perf_counter() - wall0)
-        return out
+    finally:
+        if hook is not None:  # the recording is closed (index written) whatever happened
+            hook.close({k: result.get(k) for k in ("outcome", "steps", "decisions", "spl", "sim_time_s")})
+            if hook.recorder is not None:
+                result["recording"] = hook.recorder.summary()
+    return result
 
 
-def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
+def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=ConnectNavigator) -> dict:
     go2 = load_go2_params()
     world = sim_world(scene, go2.planning_radius)
     scenario = world.scenario
@@ -202,7 +216,7 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate) -> dict:
             builder.Connect(pose_port, pose_inj.GetInputPort("X_WB_in"))
             rgbd_port, pose_port = frame_inj.GetOutputPort("rgbd"), pose_inj.GetOutputPort("X_WB")
             out["injected_faults"] = list(cfg.faults)
-        ConnectNavigator(builder, nav, rgbd=rgbd_port, X_WB=pose_port, base_velocity=station.GetOutputPort("base_velocity"),
+        connect(builder, nav, rgbd=rgbd_port, X_WB=pose_port, base_velocity=station.GetOutputPort("base_velocity"),
                          velocity_command=station.GetInputPort("velocity_command"))
         if nav_cfg.use_favm:
             wm = nav["world_model"]

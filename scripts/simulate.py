@@ -4,7 +4,9 @@
     python scripts/simulate.py --scenario scenes/builtin/cat_behind_sofa.yaml --variant no_imagination \
         --record out/episode.html --out out/result.json
 
-``--scenario`` takes a scenario file or FAMILY:SEED (procedural, scenes.generator.generate).
+``--scenario`` takes a scenario file, FAMILY:SEED (procedural, scenes.generator.generate) or
+hm3d:EPISODES.json.gz[#INDEX] (an HM3D ObjectNav episode, scenes/hm3d.py; scene files relative to
+``--hm3d-scenes DIR``).
 ``--variant`` picks the navigator: ``full`` (Schrödinger's Navigator, N = 3, β = 0.5), the
 ablations ``n1 n5 beta02 beta08 no_E no_S no_R``, ``no_imagination`` (the paper's
 observation-based value map alone), ``frontier`` (nearest-frontier baseline), ``random`` (sanity
@@ -40,8 +42,21 @@ STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
 # ------------------------------------------------------------------------------------------
 # Episode runner.
 
-def resolve_scenario(spec: str) -> Scenario:
-    """A scenario file path, or FAMILY:SEED for the procedural generator."""
+def world_scenario(scene) -> Scenario:
+    """The Scenario of what resolve_scenario returned (an Hm3dEpisode carries one)."""
+    return scene if isinstance(scene, Scenario) else scene.scenario
+
+
+def resolve_scenario(spec: str, hm3d_scenes: str = ""):
+    """A scenario file path, FAMILY:SEED for the procedural generator, or hm3d:FILE[#INDEX] (an
+    ``scenes.hm3d.Hm3dEpisode``)."""
+    if spec.startswith("hm3d:"):
+        from scenes.hm3d import load_hm3d_episode  # noqa: PLC0415
+
+        file, _, index = spec[len("hm3d:"):].partition("#")
+        if index and not index.isdigit():
+            raise ValueError(f"--scenario {spec!r}: expected hm3d:FILE or hm3d:FILE#INDEX")
+        return load_hm3d_episode(file, hm3d_scenes or None, index=int(index or 0))
     path = Path(spec)
     if path.suffix in (".yaml", ".yml") or path.exists() or ":" not in spec:
         return load_scenario(path)
@@ -93,31 +108,19 @@ def _write_result(path: str, result: dict) -> bool:
         return False
 
 
-def _run_recorded(args, scenario, cfg, meshcat) -> dict:
-    """run_episode with systems/recording.EpisodeRecorder wired in (through a ConnectNavigator hook)."""
-    import evaluation.episode as episode_module
-    from systems.recording import RecordingHook
-    meta = dict(scenario=scenario.name, scenario_file=args.scenario if Path(args.scenario).exists() else "",
+def _recording_metadata(args, scenario, cfg) -> dict:
+    """header.json's run description of a --record-data recording (systems/recording.py)."""
+    return dict(scenario=scenario.name, scenario_file=args.scenario if Path(args.scenario).exists() else "",
                 target=scenario.target, instruction=scenario.instruction, variant=cfg.variant,
                 world_model=cfg.world_model, seed=cfg.seed, latency=cfg.latency, wait=cfg.wait,
                 segmenter=cfg.segmenter, resolution=f"{cfg.width}x{cfg.height}", station="simulation")
-    original = episode_module.ConnectNavigator
-    hook = RecordingHook(original, args.record_data, meta)
-    episode_module.ConnectNavigator = hook
-    result = {}
-    try:
-        result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
-    finally:
-        episode_module.ConnectNavigator = original
-        hook.close({k: result.get(k) for k in ("outcome", "steps", "decisions", "spl", "sim_time_s")})
-    if hook.recorder is not None:
-        result["recording"] = hook.recorder.summary()
-    return result
 
 
 def main(argv=None) -> int:
     ap = _ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scenario", required=True, help="scenario YAML file or FAMILY:SEED")
+    ap.add_argument("--scenario", required=True, help="scenario YAML file, FAMILY:SEED or hm3d:EPISODES.json.gz[#INDEX]")
+    ap.add_argument("--hm3d-scenes", default="", metavar="DIR", help="hm3d: the folder the episode's scene_id is "
+                    "relative to (habitat's scenes_dir)")
     ap.add_argument("--variant", default="no_imagination", choices=list(VARIANTS),
                     help="navigator variant (scripted = ground-truth demo, not a navigator)")
     ap.add_argument("--policy", choices=["scripted"], help="alias: --policy scripted = --variant scripted")
@@ -162,8 +165,8 @@ def main(argv=None) -> int:
         resolution = parse_resolution(args.resolution)
         if args.max_steps is not None and args.max_steps <= 0:
             raise ValueError(f"--max-steps must be > 0 (got {args.max_steps})")
-        scenario = resolve_scenario(args.scenario)
-        name = scenario.name
+        scenario = resolve_scenario(args.scenario, args.hm3d_scenes)
+        name = world_scenario(scenario).name
         meshcat = None
         if args.meshcat:
             meshcat = MakeLocalMeshcat()
@@ -174,9 +177,9 @@ def main(argv=None) -> int:
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
                             color_scale=args.color_scale, color_mode=args.color_mode)
         if args.record_data:
-            result = _run_recorded(args, scenario, cfg, meshcat)
-        else:
-            result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
+            cfg = dataclasses.replace(cfg, record_data=args.record_data,
+                                      record_metadata=_recording_metadata(args, world_scenario(scenario), cfg))
+        result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
     except ScenarioError as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)
     except KeyboardInterrupt:

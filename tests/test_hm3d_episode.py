@@ -134,3 +134,14 @@ def test_evaluate_runs_an_hm3d_suite(scene, tmp_path):
     bad = cmd[:cmd.index("--hm3d-scenes") + 1] + [str(tmp_path / "nope")] + cmd[cmd.index("--hm3d-scenes") + 2:]
     p = subprocess.run(bad[:-1] + [str(tmp_path / "run2")], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert p.returncode == 2 and "--hm3d-scenes" in p.stderr
+
+
+def test_simulate_script_runs_an_hm3d_episode(scene, tmp_path):
+    root, ep_file, _ = scene
+    out = tmp_path / "r.json"
+    p = subprocess.run([sys.executable, str(REPO / "scripts/simulate.py"), "--scenario", f"hm3d:{ep_file}#0",
+                        "--hm3d-scenes", str(root), "--max-steps", "4", "--resolution", "80x60", "--out", str(out)],
+                       capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert p.returncode == 0, p.stdout + p.stderr
+    r = json.loads(out.read_text())
+    assert r["outcome"] in ("timeout", "success") and r["steps"] >= 1 and r["target"] == "chair"
