@@ -26,8 +26,10 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+import numpy as np
+
 from evaluation.runner import json_safe, latest_results, read_results
-from evaluation.summary import markdown_table, summarize
+from evaluation.summary import bootstrap_ci, markdown_table, summarize
 
 # ---- the paper's published numbers (HM3D; ../shared/seed, Tables 1 and 2) -------------------
 PAPER_SOURCE = ("Schrödinger's Navigator (paper), HM3D ObjectNav in Habitat, GPT-4o + FlashWorld + GLEE; "
@@ -196,6 +198,45 @@ def all_groups_table(summary: dict) -> str:
     return _table(header, rows)
 
 
+def paired_differences(results: list[dict], baseline: str = "no_imagination") -> dict:
+    """Every group against ``baseline`` on the episodes both ran, per suite (a paired comparison:
+    the same scenes, start and target): {label: dict(suite, n, d_sr, d_sr_ci95, d_spl, d_spl_ci95,
+    wins, losses)}. The intervals are bootstrap intervals over episodes of the per-episode
+    differences, far tighter than comparing two unpaired SR intervals. wins = episodes the group
+    solved and the baseline did not; losses the reverse."""
+    results = latest_results([r for r in results if isinstance(r, dict)])
+    by = defaultdict(dict)  # (suite, label) -> {episode_id: result}
+    for r in results:
+        by[(str(r.get("suite", "")), group_label(r))][r.get("episode_id")] = r
+    out = {}
+    for (suite, label), eps in sorted(by.items(), key=lambda kv: (kv[0][0], _order_key(kv[0][1]))):
+        base = by.get((suite, baseline))
+        if label == baseline or not base:
+            continue
+        common = sorted(set(eps) & set(base), key=str)
+        if not common:
+            continue
+        ds = np.array([float(bool(eps[e].get("success"))) - float(bool(base[e].get("success"))) for e in common])
+        dp = np.array([_num0(eps[e].get("spl")) - _num0(base[e].get("spl")) for e in common])
+        out[label if not suite else f"{suite}/{label}"] = dict(
+            suite=suite, group=label, n=len(common), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds),
+            d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp), wins=int((ds > 0).sum()), losses=int((ds < 0).sum()))
+    return out
+
+
+def _num0(x) -> float:
+    return float(x) if _isnum(x) else 0.0
+
+
+def paired_table(paired: dict, suite: str | None = None, baseline: str = "no_imagination", keep=None) -> str:
+    """The rows of ``paired`` (of one suite; ``keep(group label)`` filters) as a Markdown table."""
+    rows = [[p["group"], str(p["n"]), f"{p['d_sr']:+.3f} [{p['d_sr_ci95'][0]:+.2f}, {p['d_sr_ci95'][1]:+.2f}]",
+             f"{p['d_spl']:+.3f} [{p['d_spl_ci95'][0]:+.2f}, {p['d_spl_ci95'][1]:+.2f}]", f"{p['wins']} / {p['losses']}"]
+            for p in paired.values() if (suite is None or p["suite"] == suite) and (keep is None or keep(p["group"]))]
+    return _table(["group", "paired episodes", f"ΔSR vs {baseline} [95 % CI]", "ΔSPL [95 % CI]",
+                   "wins / losses"], rows) if rows else ""
+
+
 def paper_table1() -> str:
     rows = [[m, "yes" if tf else "no", _f(sr), _f(spl), _f(dtg, "{:.2f}")] for m, tf, sr, spl, dtg in PAPER_TABLE1]
     return _table(["method (paper Table 1, HM3D)", "training-free", "SR", "SPL", "DTG (m)"], rows)
@@ -242,6 +283,7 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
              _settings_line(results), ""]
     if runs is not None:
         lines += [provenance_line(runs), ""]
+    paired = paired_differences(results)
     ns = {s["n"] for s in summary.values()}
     if len(ns) > 1:
         lines += [f"Note: the groups have different episode counts ({', '.join(str(n) for n in sorted(ns))}); "
@@ -254,6 +296,18 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
         for wm in wms or [None]:
             head = f"world model `{wm}`" if wm else "no imagination variant run"
             lines += [f"## Table 2 style: ablations, {head}{title}", "", table2(summary, wm or "layout", suite), ""]
+            if wm:
+                def ablation(label, wm=wm):
+                    return label == "no_imagination" or (label.endswith(f"@{wm}") and label.split("@")[0] in TABLE2_VARIANTS)
+                pt = paired_table(paired_differences(results, f"full@{wm}"), suite if multi else None, f"full@{wm}",
+                                  keep=ablation)
+                if pt:
+                    lines += [f"### Paired against full@{wm} (same episodes){title}", "", pt, ""]
+        pt = paired_table(paired, suite if multi else None)
+        if pt:
+            lines += [f"## Paired against no_imagination (same episodes){title}", "",
+                      "Per-episode differences on the episodes both groups ran; an interval that excludes 0 "
+                      "is a difference these episodes resolve.", "", pt, ""]
         st = sweep_table(summary, suite)
         if st:
             lines += [f"## World-model fidelity sweep (noisy_oracle){title}", "", st, ""]

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from evaluation.report import (PAPER_TABLE2, group_label, render_report, summarize_results, table1, table2,
+from evaluation.report import (PAPER_TABLE2, group_label, paired_differences, render_report, summarize_results, table1, table2,
                                write_report)
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -141,6 +141,22 @@ def test_several_suites_are_kept_apart():
     md = render_report(rs)
     assert "suite `objectnav`" in md and "suite `occlusion`" in md
     assert "not run" in table1(s, "objectnav") and "not run" in table2(s, "layout", "occlusion")
+
+
+def test_paired_differences_use_the_common_episodes():
+    base = [_line("no_imagination", e, ok) for e, ok in enumerate([True, False, False, True] * 2)]
+    full = [_line("full", e, ok, wm="layout") for e, ok in zip([0, 1, 2, 3, 8], [True, True, False, False, True])]
+    p = paired_differences(base + full)["occlusion/full@layout"]
+    assert p["n"] == 4  # episode 8 has no baseline
+    assert p["d_sr"] == 0.0 and p["wins"] == 1 and p["losses"] == 1
+    assert p["d_spl"] == pytest.approx(0.0) and p["d_sr_ci95"][0] < 0 < p["d_sr_ci95"][1]
+    # Always better on every common episode: the interval is one-sided.
+    better = [_line("full", e, True, wm="oracle") for e in range(8)]
+    q = paired_differences(base + better)["occlusion/full@oracle"]
+    assert q["d_sr"] == 0.5 and q["losses"] == 0 and q["d_sr_ci95"][0] > 0
+    md = render_report(base + full + better)
+    assert "Paired against no_imagination" in md and "Paired against full@layout" in md
+    assert "| full@oracle | 8 | +0.500" in md
 
 
 def test_provenance_line_names_the_commits():
