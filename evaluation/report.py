@@ -371,28 +371,29 @@ def plot_sr_vs_fidelity(summary: dict, path: Path) -> Path | None:
         tag = s["variant"] + "".join(f", {p}={s['world_model_config'].get(p, '–'):g}" if _isnum(s['world_model_config'].get(p))
                                      else f", {p}=–" for p in rest)
         series[tag].append(s)
-    fig = _figure(7.5, 4.8)
-    ax = fig.add_subplot(1, 1, 1)
-    for tag, ss in sorted(series.items()):
-        ss = sorted(ss, key=lambda s: s["world_model_config"].get(xp, 0.0))
-        xs = [s["world_model_config"].get(xp, 0.0) for s in ss]
-        ys = [s["sr"] for s in ss]
-        err = [[_yerr(s, "sr")[0] for s in ss], [_yerr(s, "sr")[1] for s in ss]]
-        ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=tag)
-    for ref in ("oracle", "layout"):
+    fig = _figure(12.0, 4.8)
+    for col, (key, name) in enumerate((("sr", "SR"), ("spl", "SPL"))):  # SPL shows what SR's ties hide
+        ax = fig.add_subplot(1, 2, col + 1)
+        for k, (tag, ss) in enumerate(sorted(series.items())):
+            ss = sorted(ss, key=lambda s: s["world_model_config"].get(xp, 0.0))
+            xs = [s["world_model_config"].get(xp, 0.0) + 0.008 * (k - (len(series) - 1) / 2) for s in ss]  # dodge
+            ys = [s[key] for s in ss]
+            err = [[_yerr(s, key)[0] for s in ss], [_yerr(s, key)[1] for s in ss]]
+            ax.errorbar(xs, ys, yerr=err, marker="o", capsize=3, label=tag)
+        for ref in ("oracle", "layout"):
+            for s in summary.values():
+                if s["world_model"] == ref and not s["condition"] and s["variant"] in {g["variant"] for g in groups}:
+                    ax.axhline(s[key], ls="--", lw=1, color="gray")
+                    ax.annotate(f"{s['variant']}@{ref}", (0, s[key]), xycoords=("axes fraction", "data"), fontsize=7)
         for s in summary.values():
-            if s["world_model"] == ref and not s["condition"] and s["variant"] in {g["variant"] for g in groups}:
-                ax.axhline(s["sr"], ls="--", lw=1, color="gray")
-                ax.annotate(f"{s['variant']}@{ref}", (0, s["sr"]), xycoords=("axes fraction", "data"), fontsize=7)
-    for s in summary.values():
-        if s["variant"] == "no_imagination" and not s["condition"]:
-            ax.axhline(s["sr"], ls=":", lw=1, color="black")
-            ax.annotate("no_imagination", (0, s["sr"]), xycoords=("axes fraction", "data"), fontsize=7)
-    ax.set_xlabel(f"noisy_oracle {xp}")
-    ax.set_ylabel("SR (95 % CI)")
-    ax.set_ylim(0, 1.05)
-    ax.set_title("SR vs world-model fidelity (noisy_oracle sweep)")
-    ax.legend(fontsize=7)
+            if s["variant"] == "no_imagination" and not s["condition"]:
+                ax.axhline(s[key], ls=":", lw=1, color="black")
+                ax.annotate("no_imagination", (0, s[key]), xycoords=("axes fraction", "data"), fontsize=7)
+        ax.set_xlabel(f"noisy_oracle {xp}")
+        ax.set_ylabel(f"{name} (95 % CI)")
+        ax.set_ylim(0, 1.05)
+        ax.set_title(f"{name} vs world-model fidelity (noisy_oracle sweep)")
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
     return path

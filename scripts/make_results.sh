@@ -17,7 +17,7 @@ $EV --suite unknown_risk --episodes 50 --variants no_imagination,frontier,full -
 $EV --suite unknown_risk --episodes 50 --variants no_R --world-model layout --max-steps 300 --out "$OUT/unknown_risk50" --resume
 # Apartments (ObjectNav-like), 50 episodes: the observation navigator and the baselines.
 $EV --suite apartment --episodes 50 --variants no_imagination,frontier,random --out "$OUT/apartment50"
-# World-model fidelity (noisy_oracle miss x hallucination grid) and imagination latency, seeds 0-19.
+# World-model fidelity (noisy_oracle miss x hallucination grid, seeds 0-19) and imagination latency (seeds 0-9).
 $EV --suite occlusion --seeds 0-19 --variants full --sweep --max-steps 300 --out "$OUT/fidelity_sweep20"
-$EV --suite occlusion --seeds 0-19 --variants full --world-model layout --latency fixed:1,fixed:3,fixed:9 --max-steps 300 --out "$OUT/latency20"
-for d in occlusion50 unknown_risk50 apartment50 fidelity_sweep20 latency20; do $PY scripts/report.py "$OUT/$d"; done
+$EV --suite occlusion --seeds 0-9 --variants full --world-model layout --latency fixed:1,fixed:3,fixed:9 --max-steps 300 --out "$OUT/latency10"
+for d in occlusion50 unknown_risk50 apartment50 fidelity_sweep20 latency10; do $PY scripts/report.py "$OUT/$d"; done
