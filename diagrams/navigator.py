@@ -21,21 +21,21 @@ import dataclasses
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from systems.instruction import NavigationTask, parse_instruction
-from systems.language_prior import LanguagePrior
-from systems.local_planner import LocalPlannerConfig, reachable_clearance
-from systems.local_planner_system import LocalPlanner
-from systems.mapper_system import Mapper
-from systems.mapping import MapperConfig
-from systems.navigator_system import (CommandMux, FavmSystem, FavmSystemParams, NavigatorParams,
+from systems.decision.instruction import NavigationTask, parse_instruction
+from systems.decision.language_prior import LanguagePrior
+from systems.control.local_planner import LocalPlannerConfig, reachable_clearance
+from systems.control.local_planner_system import LocalPlanner
+from systems.perception.mapper_system import Mapper
+from systems.perception.mapping import MapperConfig
+from systems.decision.navigator_system import (CommandMux, FavmSystem, FavmSystemParams, NavigatorParams,
                                       ObservationValueMapSystem, WaypointSelectorSystem,
                                       landmark_relevance_by_label)
-from systems.async_imagination import AsyncImagination, AsyncImaginationParams
-from systems.go2_params import Go2Params, load_go2_params
-from systems.occluder_sampler import SamplerParams
-from systems.occluder_sampler_system import OccluderSampler
-from systems.safety import AddSafetyFilter, SafetyConfig
-from systems.value_map import ValueMapParams
+from systems.imagination.async_imagination import AsyncImagination, AsyncImaginationParams
+from models.go2.params import Go2Params, load_go2_params
+from systems.imagination.occluder_sampler import SamplerParams
+from systems.imagination.occluder_sampler_system import OccluderSampler
+from systems.control.safety import AddSafetyFilter, SafetyConfig
+from systems.decision.value_map import ValueMapParams
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -50,7 +50,7 @@ class NavigatorConfig:
     use_favm: bool = False  # add the imagination stage (sampler, async world model, FAVM)
     sampler: SamplerParams = dataclasses.field(default_factory=SamplerParams)
     imagination: AsyncImaginationParams = dataclasses.field(default_factory=AsyncImaginationParams)
-    world_model: str = "layout"  # layout | oracle | noisy_oracle | none | remote (systems/world_models/registry.py)
+    world_model: str = "layout"  # layout | oracle | noisy_oracle | none | remote (systems/imagination/world_models/registry.py)
     language_prior: str = "minilm"  # "minilm" (the shipped table) | "uniform" (labelled no-prior)
 
 
@@ -94,7 +94,7 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
                    base_velocity_inputs=[planner.GetInputPort("base_velocity")])
     if config.use_favm:
         if world_model is None:
-            from systems.world_models.registry import make_world_model
+            from systems.imagination.world_models.registry import make_world_model
             world_model = make_world_model(config.world_model, None, scenario)
         sampler = builder.AddNamedSystem(f"{name}_occluder_sampler", OccluderSampler(
             dataclasses.replace(config.sampler)))

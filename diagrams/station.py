@@ -1,9 +1,9 @@
 """The navigation station: one factory, two worlds, the same port names (STYLE.md section 3).
 
 ``MakeNavigationStation(scenario)`` builds the simulated station: a discrete MultibodyPlant with
-the scenario's scene (scenes/drake_scene.py), the Go2 sport-mode base (systems/go2_plant.py),
-the head RGB-D camera (systems/rgbd_sensor.py) and the ground-truth monitor
-(systems/sim_monitors.py). Exported ports:
+the scenario's scene (scenes/drake_scene.py), the Go2 sport-mode base (systems/robot/go2_plant.py),
+the head RGB-D camera (systems/perception/rgbd_sensor.py) and the ground-truth monitor
+(systems/sim/sim_monitors.py). Exported ports:
 
   input   velocity_command   3-vector (vx, vy, wz), body frame
   output  rgbd               RgbdFrame (latest camera frame, at the sensor rate)
@@ -28,17 +28,17 @@ from diagrams.meshcat_viz import AddMeshcatVisualization
 from scenes.drake_scene import AddScene
 from scenes.geometry import Primitive, scene_primitives
 from scenes.scenario import Scenario
-from systems.go2_params import load_go2_params
-from systems.go2_plant import AddGo2, SetGo2Pose
-from systems.rgbd_sensor import AddRgbdSensor, SensorConfig
-from systems.sim_monitors import AddGroundTruthMonitor, MonitorConfig
+from models.go2.params import load_go2_params
+from systems.robot.go2_plant import AddGo2, SetGo2Pose
+from systems.perception.rgbd_sensor import AddRgbdSensor, SensorConfig
+from systems.sim.sim_monitors import AddGroundTruthMonitor, MonitorConfig
 
 
 @dataclasses.dataclass(kw_only=True)
 class StationConfig:
-    time_step: float = 0.02  # s, discrete plant step (choice justified in systems/go2_plant.py)
+    time_step: float = 0.02  # s, discrete plant step (choice justified in systems/robot/go2_plant.py)
     contact_model: str = "point"  # MultibodyPlantConfig.contact_model; box-box point contact
-    discrete_contact_approximation: str = "sap"  # SAP; TAMSI is deprecated (systems/go2_plant.py)
+    discrete_contact_approximation: str = "sap"  # SAP; TAMSI is deprecated (systems/robot/go2_plant.py)
     penetration_allowance: float = 0.001  # m, sets the point-contact stiffness
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)  # head RGB-D camera
     monitor: MonitorConfig = dataclasses.field(default_factory=MonitorConfig)  # gt_events

@@ -32,9 +32,9 @@ from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
 from evaluation.metrics import GroundTruth, episode_metrics
 from scenes.grid import build_nav_grid
 from scenes.scenario import Scenario
-from systems.go2_params import load_go2_params
-from systems.navigator_system import NavigatorParams
-from systems.rgbd_sensor import SensorConfig
+from models.go2.params import load_go2_params
+from systems.decision.navigator_system import NavigatorParams
+from systems.perception.rgbd_sensor import SensorConfig
 
 STEP_S = 0.5  # one decision step of simulated time
 PATH_SAMPLE_S = 0.1  # executed path sampled at this period for path length
@@ -57,14 +57,14 @@ class EpisodeConfig:
     station: StationConfig | None = None  # None: defaults with the resolution above
     navigator: NavigatorConfig | None = None  # None: the variant's preset
     segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
-    faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/fault_injection.py)
+    faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/sim/fault_injection.py)
     world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
     latency: str = "measured"  # "measured" or "fixed:SECONDS" per trajectory (3.0 = the paper's FlashWorld)
     wait: bool = True  # the robot waits for fresh future evidence (paper's simulation protocol)
     # The world model's config dataclass (registry.config_type(world_model), e.g. a NoisyOracleConfig
     # of the fidelity sweep); None = the registry's default config.
     world_model_config: object = None
-    # Record what the navigator sees and commands into this folder (systems/recording.py; replay
+    # Record what the navigator sees and commands into this folder (systems/robot/recording.py; replay
     # with scripts/replay.py); "" = no recording. record_metadata goes into its header.json.
     record_data: str = ""
     record_metadata: dict = dataclasses.field(default_factory=dict)
@@ -147,7 +147,7 @@ def run_episode(scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, rec
     out = _base_result(getattr(scenario, "scenario", scenario), cfg)
     connect, hook = ConnectNavigator, None
     if cfg.record_data:
-        from systems.recording import RecordingHook
+        from systems.robot.recording import RecordingHook
         connect = hook = RecordingHook(ConnectNavigator, cfg.record_data, dict(cfg.record_metadata))
     result = out
     try:
@@ -181,7 +181,7 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
     nav = None
     scripted = None
     if cfg.variant == "scripted":
-        from systems.scripted_policy import ScriptedPolicy
+        from systems.sim.scripted_policy import ScriptedPolicy
         scripted = builder.AddNamedSystem("policy", ScriptedPolicy(gt))
         builder.Connect(station.GetOutputPort("X_WB"), scripted.GetInputPort("X_WB"))
         builder.Connect(scripted.GetOutputPort("velocity_command"), station.GetInputPort("velocity_command"))
@@ -195,20 +195,20 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
         task = make_task(scenario.target, scenario.instruction)
         segmenter = None
         if cfg.segmenter == "noisy":
-            from systems.segmentation import NoisySegmenter, NoisySegmenterConfig
+            from systems.perception.segmentation import NoisySegmenter, NoisySegmenterConfig
             segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
         elif cfg.segmenter != "ground_truth":
             raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
         world_model = None
         if nav_cfg.use_favm and cfg.world_model_config is not None:
-            from systems.world_models.registry import make_world_model
+            from systems.imagination.world_models.registry import make_world_model
             world_model = make_world_model(nav_cfg.world_model, cfg.world_model_config, world.oracle_scene)
             out["world_model_config"] = dataclasses.asdict(cfg.world_model_config)
         nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav", world_model=world_model,
                            scenario=world.oracle_scene)
         rgbd_port, pose_port = station.GetOutputPort("rgbd"), station.GetOutputPort("X_WB")
         if cfg.faults:
-            from systems.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault
+            from systems.sim.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault
             windows = [parse_fault(f) for f in cfg.faults]
             frame_inj = builder.AddNamedSystem("rgbd_faults", RgbdFaultInjector(windows))
             pose_inj = builder.AddNamedSystem("pose_faults", PoseFaultInjector(windows))
@@ -228,7 +228,7 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
         out["language_prior"] = getattr(nav["prior"], "source", "")
         out["target"] = task.target_name
         if meshcat is not None:
-            from systems.navigator_viz import AddNavigatorVisualizer
+            from systems.decision.navigator_viz import AddNavigatorVisualizer
             AddNavigatorVisualizer(builder, meshcat, nav)
     diagram = builder.Build()
     context = diagram.CreateDefaultContext()

@@ -141,7 +141,7 @@ def apply_episode(sc, spec: EpisodeSpec):
 def world_model_config_of(name: str, overrides: dict):
     """The config dataclass of world model ``name``: its default with ``overrides`` applied (None
     without overrides: the registry's default). Raises ValueError for a field it does not have."""
-    from systems.world_models import registry
+    from systems.imagination.world_models import registry
 
     if not overrides:
         return None

@@ -43,7 +43,7 @@ from scenes.grid import build_nav_grid
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import (CLUTTER_HEIGHT, Hazard, Object, Pose2, Rect, Room, Scenario, Wall,
                              dump_scenario, parse_scenario)
-from systems.go2_params import load_go2_params
+from models.go2.params import load_go2_params
 
 FAMILIES = ("apartment", "occlusion", "unknown_risk")
 

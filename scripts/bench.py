@@ -46,9 +46,9 @@ def timeit(fn, repeat: int = 20, warmup: int = 2, key: str = ""):
 
 def bench_value_map(repeat: int = 20) -> list[dict]:
     from systems.types import FREE, OccupancyMap
-    from systems.value_map import (ValueMapParams, bin_landmarks, make_candidates, observation_value_map,
+    from systems.decision.value_map import (ValueMapParams, bin_landmarks, make_candidates, observation_value_map,
                                    reachable_mask, traversable_mask)
-    from systems.waypoint_selector import SelectorParams, SelectorState, select_waypoint
+    from systems.decision.waypoint_selector import SelectorParams, SelectorState, select_waypoint
 
     rng = np.random.default_rng(0)
     n = 800
@@ -92,7 +92,7 @@ def bench_value_map(repeat: int = 20) -> list[dict]:
 
 
 def bench_favm(repeat: int = 20) -> list[dict]:
-    from systems.favm import FavmParams, FusedPrimitives, compute_favm
+    from systems.decision.favm import FavmParams, FusedPrimitives, compute_favm
 
     rng = np.random.default_rng(1)
     # A realistic map: observed primitives on wall and furniture surfaces of a 20 m x 20 m area
@@ -201,12 +201,12 @@ STAGES = [
     ("bench_sim", "bench_simulation"),
     ("scenes.generator", "bench_generator"),
     ("bench_mapping", "bench_mapper"),
-    ("systems.local_planner", "bench_local_planner"),
-    ("systems.occluder_sampler", "bench_sampler"),
-    ("systems.world_models.ply_io", "bench_ply"),
-    ("systems.world_models.layout", "bench_layout"),
-    ("systems.imagination", "bench_imagination"),
-    ("systems.world_models.remote", "bench_remote"),
+    ("systems.control.local_planner", "bench_local_planner"),
+    ("systems.imagination.occluder_sampler", "bench_sampler"),
+    ("systems.imagination.world_models.ply_io", "bench_ply"),
+    ("systems.imagination.world_models.layout", "bench_layout"),
+    ("systems.imagination.pipeline", "bench_imagination"),
+    ("systems.imagination.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),
     (__name__, "bench_favm"),
     (__name__, "bench_episode"),

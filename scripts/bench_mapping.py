@@ -20,7 +20,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from systems import mapping as M  # noqa: E402
+from systems.perception import mapping as M  # noqa: E402
 from systems.types import RgbdFrame  # noqa: E402
 
 SCENE = Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml"
@@ -37,7 +37,7 @@ def _pose(x, y, yaw, X_BC):
 def render_frames(n: int = 12, width: int = 640, height: int = 480) -> list[RgbdFrame]:
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import load_scenario
-    from systems.go2_params import Go2Params
+    from models.go2.params import Go2Params
 
     sc = load_scenario(SCENE)
     rc = SceneRaycaster(scenario_mesh(sc))
@@ -152,7 +152,7 @@ def _bench_system(frames, repeats) -> dict:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-    from systems.mapper_system import AddMapper
+    from systems.perception.mapper_system import AddMapper
 
     class FramePlayer(LeafSystem):
         def __init__(self, frames, period):
@@ -186,7 +186,7 @@ def _bench_system(frames, repeats) -> dict:
 
 
 def _bench_noisy_segmenter(frames) -> dict:
-    from systems.segmentation import NoisySegmenter
+    from systems.perception.segmentation import NoisySegmenter
 
     seg = NoisySegmenter(seed=1)
     timer = _Timer()

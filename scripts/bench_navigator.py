@@ -28,8 +28,8 @@ def _timed_episode(cfg, scenario):
     """run_episode with the decision and imagination updates timed; returns (result, per-time
     wall seconds {t: [decision_s, imagination_s, triggered]})."""
     from evaluation.episode import run_episode
-    from systems import async_imagination as ai
-    from systems import navigator_system as ns
+    from systems.imagination import async_imagination as ai
+    from systems.decision import navigator_system as ns
 
     steps = collections.defaultdict(lambda: [0.0, 0.0, False])
     orig_sel, orig_img = ns.WaypointSelectorSystem._update, ai.AsyncImagination._update

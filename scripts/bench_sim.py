@@ -36,9 +36,9 @@ from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
 from evaluation.metrics import GroundTruth
 from scenes.grid import build_nav_grid
 from scenes.scenario import Scenario, parse_scenario
-from systems.go2_params import load_go2_params
-from systems.rgbd_sensor import SensorConfig, pack_frame, shading_of
-from systems.scripted_policy import ScriptedPolicy
+from models.go2.params import load_go2_params
+from systems.perception.rgbd_sensor import SensorConfig, pack_frame, shading_of
+from systems.sim.scripted_policy import ScriptedPolicy
 
 APARTMENT_YAML = """
 format: 1

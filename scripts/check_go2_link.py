@@ -35,9 +35,9 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     import numpy as np
 
-    from systems.go2_params import load_go2_params
-    from systems.go2_sdk import Go2Link, Go2SdkConfig, init_dds
-    from systems.realsense_source import DdsFrameFeed, arrays_to_rgbd
+    from models.go2.params import load_go2_params
+    from systems.robot.go2_sdk import Go2Link, Go2SdkConfig, init_dds
+    from systems.robot.realsense_source import DdsFrameFeed, arrays_to_rgbd
 
     init_dds(args.domain, "lo")
     emu = start_emulator(args.scenario, args.domain)

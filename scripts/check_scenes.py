@@ -28,7 +28,7 @@ from scenes.grid import build_nav_grid
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import (CLUTTER_HEIGHT, ROOM_TYPES, Scenario, dump_scenario, parse_scenario,
                              wall_contains)
-from systems.go2_params import load_go2_params
+from models.go2.params import load_go2_params
 
 ROOM_COUNT = {"apartment": (2, 5), "occlusion": (1, 3), "unknown_risk": (1, 3)}
 MIN_DOOR_CLEAR = 1.0  # m

@@ -54,7 +54,7 @@ class UsageError(ValueError):
 
 def parse_sweep(text: str) -> list[tuple]:
     """"miss_rate=0,0.3;hallucination_rate=0,0.5" -> the grid's world_model_config tuples."""
-    from systems.world_models.oracle import NoisyOracleConfig
+    from systems.imagination.world_models.oracle import NoisyOracleConfig
 
     fields = {f.name: f for f in dataclasses.fields(NoisyOracleConfig)}
     numeric = sorted(n for n, f in fields.items() if f.type in (float, int, "float", "int"))

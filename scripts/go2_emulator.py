@@ -167,9 +167,9 @@ def main(argv=None) -> int:
 
     from diagrams.station import MakeNavigationStation, SetInitialPose, SetStartPose, StationConfig
     from scenes.scenario import load_scenario
-    from systems.go2_sdk import SPORT_STATE_TOPIC, init_dds, planar_X, world_to_state
-    from systems.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
-    from systems.rgbd_sensor import SensorConfig
+    from systems.robot.go2_sdk import SPORT_STATE_TOPIC, init_dds, planar_X, world_to_state
+    from systems.robot.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
+    from systems.perception.rgbd_sensor import SensorConfig
 
     w, h = (int(v) for v in args.resolution.lower().split("x"))
     scenario = load_scenario(args.scenario)

@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Replay a recording (systems/recording.py) through the navigator offline, at a desk.
+"""Replay a recording (systems/robot/recording.py) through the navigator offline, at a desk.
 
     python scripts/replay.py out/run.rec [--variant no_imagination] [--world-model layout] [--out replay.json]
 
@@ -39,8 +39,8 @@ def replay(path, *, variant: str | None = None, world_model: str | None = None, 
 
     from diagrams.navigator import AddNavigator, ConnectNavigator, make_task
     from evaluation.episode import navigator_config_for_variant
-    from systems.go2_params import load_go2_params
-    from systems.recording import RecordingSource, read_recording
+    from models.go2.params import load_go2_params
+    from systems.robot.recording import RecordingSource, read_recording
 
     wall0 = time.perf_counter()
     rec = read_recording(path, allow_incomplete=allow_incomplete)
@@ -111,7 +111,7 @@ def main(argv=None) -> int:
     ap.add_argument("--allow-incomplete", action="store_true", help="read an unclosed recording's chunks")
     ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
-    from systems.recording import RecordingError
+    from systems.robot.recording import RecordingError
     try:
         r = replay(args.recording, variant=args.variant, world_model=args.world_model, latency=args.latency,
                    seed=args.seed, until=args.until, allow_incomplete=args.allow_incomplete)

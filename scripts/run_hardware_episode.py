@@ -125,8 +125,8 @@ def run_hardware_episode(args) -> dict:
     from go2_emulator import gt_totals, read_gt_log
     from scenes.grid import build_nav_grid
     from scenes.scenario import load_scenario
-    from systems.go2_params import load_go2_params
-    from systems.go2_sdk import Go2SdkConfig, init_dds
+    from models.go2.params import load_go2_params
+    from systems.robot.go2_sdk import Go2SdkConfig, init_dds
 
     wall0 = time.perf_counter()
     scenario = load_scenario(args.scenario)
@@ -157,7 +157,7 @@ def run_hardware_episode(args) -> dict:
                          velocity_command=station.GetInputPort("velocity_command"),
                          safety=False)  # the hardware station has its SafetyFilter inside
         if args.record_data:
-            from systems.recording import AddEpisodeRecorder
+            from systems.robot.recording import AddEpisodeRecorder
             recorder = AddEpisodeRecorder(
                 builder, args.record_data, rgbd=station.GetOutputPort("rgbd"), X_WB=station.GetOutputPort("X_WB"),
                 base_velocity=station.GetOutputPort("base_velocity"),
@@ -329,7 +329,7 @@ def main(argv=None) -> int:
     ap.add_argument("--kill-at", type=float, default=None, help="SIGKILL the emulator at this episode time (s)")
     ap.add_argument("--restart-after", type=float, default=None, help="restart it this many wall s after the kill")
     ap.add_argument("--compare-sim", action="store_true", help="also run the pure-simulation episode")
-    ap.add_argument("--record-data", default="", metavar="FILE", help="record frames, poses, commands (systems/recording.py)")
+    ap.add_argument("--record-data", default="", metavar="FILE", help="record frames, poses, commands (systems/robot/recording.py)")
     ap.add_argument("--work-dir", default="", help="emulator ground truth + log here (default: a temp dir)")
     ap.add_argument("--out", default="", metavar="RESULT.json")
     args = ap.parse_args(argv)

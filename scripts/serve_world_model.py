@@ -8,8 +8,8 @@
 Endpoints: ``POST /imagine`` (FlashWorld JSON -> FlashWorld-layout 3DGS PLY in camera 0's OpenGL
 frame, application/octet-stream) and ``GET /health``. Binds 127.0.0.1 unless --host is given; a
 non-loopback host needs --token-file (or the explicit --insecure-no-token). The client is the
-``remote`` backend (systems/world_models/remote.py, RemoteConfig.base_url). The service logic is
-``systems.world_models.remote.create_app``; this script only parses arguments.
+``remote`` backend (systems/imagination/world_models/remote.py, RemoteConfig.base_url). The service logic is
+``systems.imagination.world_models.remote.create_app``; this script only parses arguments.
 """
 
 import argparse
@@ -33,7 +33,7 @@ def _is_loopback(host: str) -> bool:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from systems.world_models.remote import ServiceConfig
+    from systems.imagination.world_models.remote import ServiceConfig
 
     d = ServiceConfig()
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -58,8 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from systems.world_models.registry import make_world_model
-    from systems.world_models.remote import ServiceConfig, create_app, read_token_file
+    from systems.imagination.world_models.registry import make_world_model
+    from systems.imagination.world_models.remote import ServiceConfig, create_app, read_token_file
 
     if args.backend in ("oracle", "noisy_oracle") and not args.scenario:
         print(f"--backend {args.backend} needs --scenario FILE (it renders the true scene)", file=sys.stderr)

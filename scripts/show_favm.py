@@ -90,21 +90,21 @@ def build_decision(scenario_path: str, world_model: str, *, beta: float = 0.5, l
     from pydrake.math import RigidTransform
 
     from scenes.scenario import load_scenario
-    from systems.favm import FavmParams, FusedPrimitives, compute_favm
+    from systems.decision.favm import FavmParams, FusedPrimitives, compute_favm
     from systems.gaussians import Gaussians
-    from systems.go2_params import load_go2_params
-    from systems.imagination import ImaginationConfig, imagine_futures
-    from systems.imagination_viz import render_start_frame
-    from systems.instruction import parse_instruction
-    from systems.language_prior import LanguagePrior
-    from systems.mapping import (MapperConfig, empty_mapper_state, extract_frontiers, gaussians_from_voxels,
+    from models.go2.params import load_go2_params
+    from systems.imagination.pipeline import ImaginationConfig, imagine_futures
+    from systems.imagination.imagination_viz import render_start_frame
+    from systems.decision.instruction import parse_instruction
+    from systems.decision.language_prior import LanguagePrior
+    from systems.perception.mapping import (MapperConfig, empty_mapper_state, extract_frontiers, gaussians_from_voxels,
                                  integrate_frame, occupancy_map)
-    from systems.navigator_system import compute_value_map, landmark_relevance_by_label
-    from systems.occluder_sampler import SamplerParams, sample_trajectories
+    from systems.decision.navigator_system import compute_value_map, landmark_relevance_by_label
+    from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
     from systems.types import RgbdFrame
-    from systems.value_map import ValueMapParams
-    from systems.waypoint_selector import fuse_affordance
-    from systems.world_models.registry import make_world_model
+    from systems.decision.value_map import ValueMapParams
+    from systems.decision.waypoint_selector import fuse_affordance
+    from systems.imagination.world_models.registry import make_world_model
 
     sc = load_scenario(scenario_path)
     go2 = load_go2_params()
@@ -280,7 +280,7 @@ def draw_favm_figure(path, d: dict, *, title: str = "", max_points: int = 30000,
 
     from scenes import categories
     from systems.gaussians import select_gaussians
-    from systems.imagination_viz import _label_colors, traj_color
+    from systems.imagination.imagination_viz import _label_colors, traj_color
 
     sc = d["scenario"]
     cand = d["candidates"]

@@ -109,7 +109,7 @@ def _write_result(path: str, result: dict) -> bool:
 
 
 def _recording_metadata(args, scenario, cfg) -> dict:
-    """header.json's run description of a --record-data recording (systems/recording.py)."""
+    """header.json's run description of a --record-data recording (systems/robot/recording.py)."""
     return dict(scenario=scenario.name, scenario_file=args.scenario if Path(args.scenario).exists() else "",
                 target=scenario.target, instruction=scenario.instruction, variant=cfg.variant,
                 world_model=cfg.world_model, seed=cfg.seed, latency=cfg.latency, wait=cfg.wait,
@@ -138,7 +138,7 @@ def main(argv=None) -> int:
     ap.add_argument("--meshcat", action="store_true", help="serve Meshcat on localhost, print URL")
     ap.add_argument("--record", metavar="OUT.html", help="write a self-contained Meshcat replay")
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
-    ap.add_argument("--record-data", metavar="DIR", help="record frames, poses and commands (systems/recording.py; "
+    ap.add_argument("--record-data", metavar="DIR", help="record frames, poses and commands (systems/robot/recording.py; "
                     "replay with scripts/replay.py)")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
     ap.add_argument("--resolution", default="320x240", help="camera WxH (default 320x240)")

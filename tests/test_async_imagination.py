@@ -7,11 +7,11 @@ import pytest
 
 from evaluation.episode import EpisodeConfig, navigator_config_for_variant, run_episode
 from scenes.scenario import load_scenario
-from systems.async_imagination import (AsyncImaginationParams, _State, select_trajectories, trigger_reason,
+from systems.imagination.async_imagination import (AsyncImaginationParams, _State, select_trajectories, trigger_reason,
                                        widen_trajectory)
 from systems.gaussians import make_gaussians
-from systems.occluder_sampler import CameraTrajectory, Occluder, SamplerResult, look_at_poses
-from systems.world_models.base import ImaginedScene
+from systems.imagination.occluder_sampler import CameraTrajectory, Occluder, SamplerResult, look_at_poses
+from systems.imagination.world_models.base import ImaginedScene
 from pathlib import Path
 
 BUILTIN = Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml"
@@ -49,7 +49,7 @@ def test_trigger_rules():
     empty = SamplerResult(occluder=None, trajectories=[], reason="no forward candidates")
     assert trigger_reason(_State(), now=0.0, sampler=empty, explored=0, detections=0, params=p) == ""
     # A job in flight blocks triggers.
-    from systems.async_imagination import _Job
+    from systems.imagination.async_imagination import _Job
     busy = _State(job=_Job(started=0.0, available_at=9.0))
     assert trigger_reason(busy, now=50.0, sampler=_sampler(), explored=0, detections=0, params=p) == ""
 

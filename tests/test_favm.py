@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scenes import categories
-from systems.favm import (FavmParams, FusedPrimitives, classify, compute_favm, segment_distance)
+from systems.decision.favm import (FavmParams, FusedPrimitives, classify, compute_favm, segment_distance)
 from systems.types import FREE, OccupancyMap
 
 CAT = categories.id_of("cat")

@@ -23,7 +23,7 @@ from scenes.geometry import PIT_DEPTH, pose_xyz_yaw, scene_primitives
 from scenes.grid import build_nav_grid
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import CLUTTER_HEIGHT, dump_scenario, load_scenario, parse_scenario
-from systems.go2_params import load_go2_params
+from models.go2.params import load_go2_params
 
 REPO = Path(__file__).resolve().parent.parent
 SEEDS = (0, 1, 2)

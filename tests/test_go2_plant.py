@@ -1,4 +1,4 @@
-"""Go2 model and sport-mode velocity tracking (systems/go2_plant.py, models/go2/go2.sdf)."""
+"""Go2 model and sport-mode velocity tracking (systems/robot/go2_plant.py, models/go2/go2.sdf)."""
 
 import math
 
@@ -10,8 +10,8 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlantConfig
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
-from systems.go2_params import Go2Limits, load_go2_params
-from systems.go2_plant import (
+from models.go2.params import Go2Limits, load_go2_params
+from systems.robot.go2_plant import (
     AddGo2,
     SetGo2Pose,
     body_velocity,

@@ -17,8 +17,8 @@ from pydrake.systems.analysis import Simulator
 from diagrams.hardware_station import HardwareStationConfig, MakeHardwareStation
 from diagrams.station import MakeNavigationStation
 from scenes.scenario import load_scenario
-from systems.go2_params import load_go2_params
-from systems.go2_sdk import (Go2Link, Go2SdkConfig, move_or_stop, planar_X, state_to_world, world_to_state)
+from models.go2.params import load_go2_params
+from systems.robot.go2_sdk import (Go2Link, Go2SdkConfig, move_or_stop, planar_X, state_to_world, world_to_state)
 from systems.types import RgbdFrame
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -141,7 +141,7 @@ def test_hardware_station_ports_are_the_sim_ports_minus_gt():
 
 def test_software_device_read_back():
     pytest.importorskip("pyrealsense2")
-    from systems.realsense_source import SoftwareCamera, arrays_to_rgbd
+    from systems.robot.realsense_source import SoftwareCamera, arrays_to_rgbd
     K = np.array([[210.0, 0, 161.0], [0, 211.0, 119.0], [0, 0, 1]])
     dut = SoftwareCamera(320, 240, K)
     rgb = np.random.default_rng(0).integers(0, 255, (240, 320, 3), dtype=np.uint8)
@@ -163,7 +163,7 @@ def test_software_device_read_back():
 
 def test_frame_message_round_trip():
     pytest.importorskip("cyclonedds")
-    from systems.realsense_source import decode_frame, encode_frame, frame_msg_type
+    from systems.robot.realsense_source import decode_frame, encode_frame, frame_msg_type
     depth = np.full((4, 5), 2.0, np.float32)
     depth[0, 0] = np.nan
     f = RgbdFrame(rgb=np.full((4, 5, 3), 7, np.uint8), depth=depth, labels=np.arange(20, dtype=np.int32).reshape(4, 5),

@@ -16,8 +16,8 @@ from diagrams.station import MakeNavigationStation, SetInitialPose, StationConfi
 from evaluation.episode import EpisodeConfig, run_episode, sim_world
 from scenes.hm3d import grid_rectangles, hm3d_collision_primitives, load_hm3d_episode
 from scenes.mesh import build_mesh
-from systems.go2_params import load_go2_params
-from systems.rgbd_sensor import SensorConfig
+from models.go2.params import load_go2_params
+from systems.perception.rgbd_sensor import SensorConfig
 from test_hm3d import make_scene  # the scene writer (tests/ is on sys.path under pytest)
 
 REPO = Path(__file__).resolve().parent.parent

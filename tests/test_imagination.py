@@ -11,13 +11,13 @@ from hypothesis import strategies as st
 from scenes import categories
 from scenes.scenario import load_scenario
 from systems.gaussians import SOURCE_IMG, SOURCE_OBS, Gaussians, make_gaussians
-from systems.imagination import (ImaginationConfig, LabelledView, align_scale, estimate_scale, fuse,
+from systems.imagination.pipeline import (ImaginationConfig, LabelledView, align_scale, estimate_scale, fuse,
                                  imagine_futures, splat_depth, to_world, transfer_labels, voxel_keys)
-from systems.imagination_viz import imagination_summary, render_start_frame
-from systems.occluder_sampler import CameraTrajectory, SamplerParams, sample_trajectories
+from systems.imagination.imagination_viz import imagination_summary, render_start_frame
+from systems.imagination.occluder_sampler import CameraTrajectory, SamplerParams, sample_trajectories
 from systems.types import RgbdFrame
-from systems.world_models.base import ImaginedScene, NoImagination
-from systems.world_models.oracle import OracleConfig, OracleWorldModel
+from systems.imagination.world_models.base import ImaginedScene, NoImagination
+from systems.imagination.world_models.oracle import OracleConfig, OracleWorldModel
 
 ROOT = Path(__file__).resolve().parent.parent
 CAT = categories.id_of("cat")
@@ -382,7 +382,7 @@ def test_summary_schema(start):
 def test_meshcat_drawing(start):
     from pydrake.geometry import Meshcat
 
-    from systems.imagination_viz import draw_imagination_meshcat
+    from systems.imagination.imagination_viz import draw_imagination_meshcat
     _, frame, _, caster, sr = start
     res = imagine_futures(frame, sr.trajectories, _oracle(caster, 0.5), Gaussians(), seed=0)
     meshcat = Meshcat()
@@ -414,7 +414,7 @@ def test_align_and_to_world_roundtrip():
 
 def test_pipeline_never_changes_the_observed_map(start):
     _, frame, _, caster, sr = start
-    from systems.imagination import depth_to_gaussians
+    from systems.imagination.pipeline import depth_to_gaussians
     g_obs = depth_to_gaussians(frame.depth, frame.K, frame.X_WC, rgb=frame.rgb, labels=frame.labels,
                                stride=2, voxel=0.05)
     snapshot = {k: getattr(g_obs, k).copy() for k in ("means", "labels", "confidences", "source")}

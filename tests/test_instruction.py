@@ -3,7 +3,7 @@
 import pytest
 
 from scenes import categories
-from systems.instruction import (RELATIONS, InstructionError, LandmarkHint, NavigationTask,
+from systems.decision.instruction import (RELATIONS, InstructionError, LandmarkHint, NavigationTask,
                                  parse_instruction)
 
 

@@ -13,8 +13,8 @@ import pytest
 
 from scenes import categories
 from scenes.scenario import ROOM_TYPES
-from systems.instruction import parse_instruction
-from systems.language_prior import (DEFAULT_TABLE, LanguagePrior, LanguagePriorError,
+from systems.decision.instruction import parse_instruction
+from systems.decision.language_prior import (DEFAULT_TABLE, LanguagePrior, LanguagePriorError,
                                     LlmDirectionClient, LlmDirectionConfig)
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,7 +117,7 @@ class Block:
             raise ImportError(f"blocked in this test: {name}")
         return None
 sys.meta_path.insert(0, Block())
-from systems.language_prior import LanguagePrior
+from systems.decision.language_prior import LanguagePrior
 p = LanguagePrior.load()
 assert 0.0 <= p.relevance("cat", "sofa") <= 1.0
 assert not any(m.split(".")[0] in BLOCKED for m in sys.modules), sorted(sys.modules)

@@ -9,12 +9,12 @@ import scipy.ndimage
 from scenes import categories
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
-from systems.go2_params import load_go2_params
+from models.go2.params import load_go2_params
 from systems.gaussians import SOURCE_IMG, gaussians_problems
-from systems.language_prior import LanguagePrior
-from systems.world_models.base import (ImaginationRequest, WorldModel, WorldModelError,
+from systems.decision.language_prior import LanguagePrior
+from systems.imagination.world_models.base import (ImaginationRequest, WorldModel, WorldModelError,
                                        X_WhatC_from_world)
-from systems.world_models.layout import (KIND_FLOOR, KIND_HYPOTHESIS, KIND_REPROJECTED,
+from systems.imagination.world_models.layout import (KIND_FLOOR, KIND_HYPOTHESIS, KIND_REPROJECTED,
                                          LayoutConfig, LayoutWorldModel, carved, fit_floor,
                                          observe)
 
@@ -366,7 +366,7 @@ def test_no_floor_in_view_uses_prior(room, dut):
 
 def test_sampler_trajectories_cat_behind_sofa(dut):
     """The project's occluder sampler's L / R / U paths on the built-in scene."""
-    from systems.world_models.layout import demo_requests
+    from systems.imagination.world_models.layout import demo_requests
 
     reqs = demo_requests()
     assert sorted(r.kind for r in reqs) == ["L", "R", "U"]

@@ -14,11 +14,11 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 
-from systems.go2_params import load_go2_params
-from systems.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory,
+from models.go2.params import load_go2_params
+from systems.control.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory,
                                    clearance_margins, local_planner_update, make_map_view,
                                    motion_is_safe, plan_path)
-from systems.local_planner_system import AddLocalPlanner, LocalPlanner
+from systems.control.local_planner_system import AddLocalPlanner, LocalPlanner
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 
 PARAMS = load_go2_params()

@@ -1,4 +1,4 @@
-"""Tests of the Mapper core (systems/mapping.py), Gaussians helpers and the Mapper LeafSystem."""
+"""Tests of the Mapper core (systems/perception/mapping.py), Gaussians helpers and the Mapper LeafSystem."""
 
 import copy
 import dataclasses
@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from scenes import categories
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
-from systems import mapping as M
+from systems.perception import mapping as M
 from systems.gaussians import (SOURCE_IMG, Gaussians, concat_gaussians, gaussians_problems, make_gaussians,
                                select_gaussians, validate_gaussians)
-from systems.go2_params import CameraMount
+from models.go2.params import CameraMount
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap, RgbdFrame
 
 W, H = 320, 240  # half the Go2 camera's resolution, with stride 2 = the default sampling density
@@ -525,7 +525,7 @@ def test_mapper_system_in_a_diagram():
     from pydrake.systems.framework import DiagramBuilder, LeafSystem
     from pydrake.systems.primitives import ConstantValueSource
 
-    from systems.mapper_system import AddMapper
+    from systems.perception.mapper_system import AddMapper
 
     class FrameSource(LeafSystem):
         """A new wall frame every 0.2 s (timestamp = the sample time), camera creeping forward."""

@@ -8,12 +8,12 @@ import pytest
 from scenes import categories
 from scenes.scenario import load_scenario
 from systems.gaussians import SOURCE_IMG, Gaussians, gaussians_problems
-from systems.imagination import imagine_futures
-from systems.imagination_viz import render_start_frame
-from systems.occluder_sampler import SamplerParams, sample_trajectories
-from systems.world_models.base import ImaginationRequest, NoImagination, WorldModel, WorldModelError, X_WhatC_from_world
-from systems.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
-from systems.world_models.registry import make_world_model
+from systems.imagination.pipeline import imagine_futures
+from systems.imagination.imagination_viz import render_start_frame
+from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
+from systems.imagination.world_models.base import ImaginationRequest, NoImagination, WorldModel, WorldModelError, X_WhatC_from_world
+from systems.imagination.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
+from systems.imagination.world_models.registry import make_world_model
 
 ROOT = Path(__file__).resolve().parent.parent
 CAT = categories.id_of("cat")
@@ -77,7 +77,7 @@ def test_registry():
     with pytest.raises(ValueError):
         make_world_model("oracle", NoisyOracleConfig(), scenario=sc)
     try:
-        import systems.world_models.layout  # noqa: F401 - written in parallel; lazily imported
+        import systems.imagination.world_models.layout  # noqa: F401 - written in parallel; lazily imported
     except ImportError:
         return
     layout = make_world_model("layout")

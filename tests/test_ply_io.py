@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from systems.world_models.ply_io import (C0, PlyFormatError, SplatCloud, read_ply, to_ply_bytes,
+from systems.imagination.world_models.ply_io import (C0, PlyFormatError, SplatCloud, read_ply, to_ply_bytes,
                                          write_ply)
 
 F32 = np.float32

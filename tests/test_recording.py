@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from systems.recording import FIELDS, RecordingError, RecordingWriter, read_recording
+from systems.robot.recording import FIELDS, RecordingError, RecordingWriter, read_recording
 from systems.types import RgbdFrame
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -19,10 +19,10 @@ from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from systems.gaussians import SOURCE_IMG, make_gaussians  # noqa: E402
-from systems.world_models import flashworld_format as fw  # noqa: E402
-from systems.world_models.base import ImaginationRequest, ImaginedScene, WorldModel, WorldModelError  # noqa: E402
-from systems.world_models.ply_io import C0, SplatCloud  # noqa: E402
-from systems.world_models.remote import (RemoteConfig, RemoteWorldModel, ServerThread,  # noqa: E402
+from systems.imagination.world_models import flashworld_format as fw  # noqa: E402
+from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModel, WorldModelError  # noqa: E402
+from systems.imagination.world_models.ply_io import C0, SplatCloud  # noqa: E402
+from systems.imagination.world_models.remote import (RemoteConfig, RemoteWorldModel, ServerThread,  # noqa: E402
                                          ServiceConfig, create_app, load_test)
 
 F = np.diag([1.0, -1.0, -1.0])
@@ -305,7 +305,7 @@ def test_decode_reexpresses_cameras_relative_to_camera0():
 @pytest.fixture(scope="module")
 def layout_requests():
     pytest.importorskip("open3d")
-    from systems.world_models.layout import demo_requests
+    from systems.imagination.world_models.layout import demo_requests
 
     reqs = demo_requests(width=160, height=120)
     assert reqs, "the occluder sampler found no trajectory in the demo scenario"
@@ -313,7 +313,7 @@ def layout_requests():
 
 
 def test_layout_round_trip_through_the_service_matches_local(layout_requests):
-    from systems.world_models.layout import LayoutWorldModel
+    from systems.imagination.world_models.layout import LayoutWorldModel
 
     local = LayoutWorldModel()
     with ServerThread(create_app(LayoutWorldModel())) as srv:
@@ -377,8 +377,8 @@ def test_service_needs_neither_drake_nor_torch():
     # A FlashWorld GPU server runs the service from its own environment (no drake, its own torch).
     code = ("import sys; sys.modules['pydrake'] = None; sys.modules['torch'] = None; "
             "sys.modules['open3d'] = None; "
-            "from systems.world_models.remote import create_app, RemoteWorldModel, RemoteConfig; "
-            "from systems.world_models.base import NoImagination; "
+            "from systems.imagination.world_models.remote import create_app, RemoteWorldModel, RemoteConfig; "
+            "from systems.imagination.world_models.base import NoImagination; "
             "create_app(NoImagination()); RemoteWorldModel(RemoteConfig()).close(); print('ok')")
     root = Path(__file__).resolve().parent.parent
     out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120)
@@ -707,7 +707,7 @@ def test_load_with_four_concurrent_clients_has_no_failures(echo_server):
 
 @pytest.mark.slow
 def test_bench_remote_runs_short(layout_requests):
-    from systems.world_models.remote import bench_remote
+    from systems.imagination.world_models.remote import bench_remote
 
     rows = bench_remote(repeats=1, load_duration_s=3.0, clients=4, width=160, height=120)
     assert all({"name", "median_s", "p90_s", "notes"} <= set(r) for r in rows)

@@ -1,4 +1,4 @@
-"""Safety layer (systems/safety.py): clamp, watchdog (each fault injected), counted faults."""
+"""Safety layer (systems/control/safety.py): clamp, watchdog (each fault injected), counted faults."""
 
 import math
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 
-from systems.go2_params import Go2Limits, load_go2_params
-from systems.safety import (COMMAND_TIMEOUT, NONFINITE_COMMAND, SENSOR_TIMEOUT, SafetyConfig, SafetyFilter,
+from models.go2.params import Go2Limits, load_go2_params
+from systems.control.safety import (COMMAND_TIMEOUT, NONFINITE_COMMAND, SENSOR_TIMEOUT, SafetyConfig, SafetyFilter,
                             SafetyStatus, WallClockWatchdog, clamp_command, safety_update, watchdog_reason)
 from systems.types import RgbdFrame
 

@@ -1,12 +1,12 @@
-"""Tests of systems/segmentation.py (ground-truth pass-through and the simulated noisy segmenter)."""
+"""Tests of systems/perception/segmentation.py (ground-truth pass-through and the simulated noisy segmenter)."""
 
 import numpy as np
 import pytest
 from pydrake.common.yaml import yaml_load_typed
 
 from scenes import categories
-from systems import mapping as M
-from systems.segmentation import (GroundTruthSegmenter, NoisySegmenter, NoisySegmenterConfig, Segmenter,
+from systems.perception import mapping as M
+from systems.perception.segmentation import (GroundTruthSegmenter, NoisySegmenter, NoisySegmenterConfig, Segmenter,
                                   SegmentationResult, make_segmenter)
 from systems.types import RgbdFrame
 

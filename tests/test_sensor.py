@@ -1,4 +1,4 @@
-"""Head RGB-D camera (systems/rgbd_sensor.py) against hand-computed geometry and the ray caster."""
+"""Head RGB-D camera (systems/perception/rgbd_sensor.py) against hand-computed geometry and the ray caster."""
 
 import math
 import textwrap
@@ -13,8 +13,8 @@ from scenes import categories
 from scenes.geometry import scene_primitives
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
-from systems.go2_params import load_go2_params
-from systems.rgbd_sensor import (
+from models.go2.params import load_go2_params
+from systems.perception.rgbd_sensor import (
     RESERVED_LABEL_MIN,
     DepthNoiseConfig,
     SensorConfig,
@@ -155,7 +155,7 @@ def test_reduced_colour_resolution_is_upsampled_to_the_depth_grid():
     from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
     from pydrake.systems.analysis import Simulator
     from scenes.scenario import load_scenario
-    from systems.rgbd_sensor import SensorConfig
+    from systems.perception.rgbd_sensor import SensorConfig
 
     sc = load_scenario(Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml")
     dut = MakeNavigationStation(sc, config=StationConfig(sensor=SensorConfig(width=160, height=120, color_scale=0.5)))
@@ -180,7 +180,7 @@ def _plane_depth(n_C, d, K, w, h):
 
 
 def test_depth_normals_of_a_tilted_plane_match_its_normal():
-    from systems.rgbd_sensor import depth_normals
+    from systems.perception.rgbd_sensor import depth_normals
 
     K = load_go2_params().camera.intrinsics(W, H)
     n = np.array([0.3, -0.4, -1.0])
@@ -193,7 +193,7 @@ def test_depth_normals_of_a_tilted_plane_match_its_normal():
 
 
 def test_depth_normals_next_to_a_depth_edge_take_their_own_surface():
-    from systems.rgbd_sensor import depth_normals
+    from systems.perception.rgbd_sensor import depth_normals
 
     K = load_go2_params().camera.intrinsics(W, H)
     near = _plane_depth(np.array([0.0, 0.0, -1.0]), -1.0, K, W, H)  # fronto-parallel at 1 m
@@ -208,7 +208,7 @@ def test_depth_normals_next_to_a_depth_edge_take_their_own_surface():
 
 
 def test_shaded_labels_are_albedo_times_lambert_light():
-    from systems.rgbd_sensor import LabelShading, shade_labels
+    from systems.perception.rgbd_sensor import LabelShading, shade_labels
 
     K = load_go2_params().camera.intrinsics(W, H)
     cfg = SensorConfig(ambient=0.2, headlight_intensity=0.5, ceiling_light_intensity=0.8,

@@ -15,8 +15,8 @@ from pydrake.systems.analysis import Simulator
 from diagrams.station import MakeNavigationStation, SetInitialPose, SetStartPose, StationConfig
 from scenes import categories
 from scenes.scenario import ScenarioError, parse_scenario
-from systems.rgbd_sensor import SensorConfig
-from systems.sim_monitors import ContactPair, MonitorMemory, in_pit, pit_rects, update_events
+from systems.perception.rgbd_sensor import SensorConfig
+from systems.sim.sim_monitors import ContactPair, MonitorMemory, in_pit, pit_rects, update_events
 from systems.types import GroundTruthEvents, RgbdFrame
 
 REPO = Path(__file__).resolve().parent.parent

@@ -249,7 +249,7 @@ def test_specs_sweep_and_world_models(tmp_path):
 def test_world_model_config_reaches_the_episode_world_model():
     from evaluation.episode import EpisodeConfig, run_episode
     from scenes.scenario import parse_scenario
-    from systems.world_models.oracle import NoisyOracleConfig
+    from systems.imagination.world_models.oracle import NoisyOracleConfig
 
     cfg = world_model_config_of("noisy_oracle", {"miss_rate": 0.9, "hallucination_rate": 0.0})
     assert isinstance(cfg, NoisyOracleConfig) and cfg.miss_rate == 0.9 and cfg.hallucination_rate == 0.0

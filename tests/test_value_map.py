@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
-from systems.value_map import (Candidates, ValueMapParams, bin_landmarks, make_candidates, normalize,
+from systems.decision.value_map import (Candidates, ValueMapParams, bin_landmarks, make_candidates, normalize,
                                observation_value_map, reachable_mask, thin_history, traversable_mask)
-from systems.waypoint_selector import (SelectorParams, SelectorState, fuse_affordance, select_waypoint,
+from systems.decision.waypoint_selector import (SelectorParams, SelectorState, fuse_affordance, select_waypoint,
                                        waypoint_change_rate)
 
 
@@ -138,7 +138,7 @@ def test_no_candidates_keeps_previous_goal_and_counts():
 
 
 def test_gaussian_sums_on_lattice_and_scattered_points_match_the_dense_form():
-    from systems.value_map import _gauss_sum, pairwise_sq_dist
+    from systems.decision.value_map import _gauss_sum, pairwise_sq_dist
 
     rng = np.random.default_rng(3)
     p = rng.uniform(-6, 6, (300, 2))
@@ -155,7 +155,7 @@ def test_gaussian_sums_on_lattice_and_scattered_points_match_the_dense_form():
 def test_traversable_and_reachable_on_the_observed_box_equal_the_whole_grid_computation():
     import cv2
 
-    from systems.value_map import reachable_mask, traversable_mask
+    from systems.decision.value_map import reachable_mask, traversable_mask
 
     rng = np.random.default_rng(5)
     n = 300
@@ -191,7 +191,7 @@ def test_traversable_and_reachable_on_the_observed_box_equal_the_whole_grid_comp
 
 
 def test_imagined_candidates_lie_on_imagined_floor_in_unknown_space_only():
-    from systems.value_map import imagined_candidates, reachable_mask, traversable_mask, with_imagined
+    from systems.decision.value_map import imagined_candidates, reachable_mask, traversable_mask, with_imagined
 
     n = 200  # 10 m x 10 m, origin (-5, -5)
     occ = OccupancyMap(origin=(-5.0, -5.0), resolution=0.05, cells=np.zeros((n, n), np.uint8),

@@ -1,5 +1,5 @@
 # Unitree Go2 (sport-mode interface) and head-mounted RealSense D435i-like camera.
-# Published figures: standing ~0.70 x 0.31 x 0.40 m, ~15 kg. Loaded into systems.go2_params.Go2Params
+# Published figures: standing ~0.70 x 0.31 x 0.40 m, ~15 kg. Loaded into models.go2.params.Go2Params
 # with yaml_load_typed: every key must be a field of that dataclass.
 body_length: 0.70        # m, along x (forward)
 body_width: 0.31         # m

@@ -1,9 +1,9 @@
 """The imagination stage's pure core (paper Section 3.1 and Appendix C, every equation).
 
-For each camera trajectory τ^(v) of the ensemble (systems/occluder_sampler.py):
+For each camera trajectory τ^(v) of the ensemble (systems/imagination/occluder_sampler.py):
 
 1. Request.  τ̂^(v) = T_ŴW τ^(v) (Ŵ = the current camera frame C_t, base.X_WhatC_from_world);
-   Ĝ^(v) = Φ(I_t, D_t, q̂_t, τ̂^(v)) from any ``WorldModel`` (systems/world_models/base.py).
+   Ĝ^(v) = Φ(I_t, D_t, q̂_t, τ̂^(v)) from any ``WorldModel`` (systems/imagination/world_models/base.py).
 2. Scale alignment.  D̂^(v) = z-buffer splat of Ĝ^(v) at the current view (identity pose in Ŵ,
    intrinsics K rescaled to ``align_width``), Ω = {p : D(p) > 0, D̂(p) > 0}, outlier ratios
    removed (``outlier_rule``), s^(v) = median_{p∈Ω} D(p) / D̂(p).  overlap = |Ω| / |{p : D(p) > 0}|
@@ -48,7 +48,7 @@ from systems.gaussians import (SOURCE_IMG, SOURCE_OBS, Gaussians, concat_gaussia
                                gaussians_problems, select_gaussians)
 from systems.nputil import column_max, column_min
 from systems.types import RgbdFrame
-from systems.world_models.base import ImaginationRequest, ImaginedScene, X_WhatC_from_world
+from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, X_WhatC_from_world
 
 # ----------------------------------------------------------------------------------------------
 # Configuration and result types
@@ -172,7 +172,7 @@ class LabelledView:
 # Voxel keys and voxel merge (shared by the oracle's de-duplication and the fusion)
 # ----------------------------------------------------------------------------------------------
 
-_KEY_OFF = 1 << 20  # 21 bits per axis (±2^20 voxels), the layout of systems/mapping.py
+_KEY_OFF = 1 << 20  # 21 bits per axis (±2^20 voxels), the layout of systems/perception/mapping.py
 _KEY_MASK = (1 << 21) - 1
 
 
@@ -1023,9 +1023,9 @@ def bench_imagination(repeats: int = 15, num_obs: int = 200_000) -> list[dict]:
 
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import load_scenario
-    from systems.go2_params import load_go2_params
-    from systems.occluder_sampler import SamplerParams, sample_trajectories
-    from systems.world_models.oracle import OracleWorldModel
+    from models.go2.params import load_go2_params
+    from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
+    from systems.imagination.world_models.oracle import OracleWorldModel
 
     root = Path(__file__).resolve().parent.parent
     sc = load_scenario(root / "scenes" / "builtin" / "cat_behind_sofa.yaml")

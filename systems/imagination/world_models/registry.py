@@ -1,6 +1,6 @@
 """World-model factory: ``make_world_model(name, config, scenario=None)`` (DESIGN.md §8).
 
-Names: "layout" (default, training-free; systems/world_models/layout.py, imported lazily),
+Names: "layout" (default, training-free; systems/imagination/world_models/layout.py, imported lazily),
 "oracle" / "noisy_oracle" (simulation only, the clearly labelled upper bound: they need the
 scenario whose true scene they render), "none" (the paper's No Imagination row).
 
@@ -13,7 +13,7 @@ import dataclasses
 import yaml
 from pydrake.common.yaml import yaml_load_typed
 
-from systems.world_models.base import NoImagination
+from systems.imagination.world_models.base import NoImagination
 
 WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none", "remote")
 ORACLE_NAMES = ("oracle", "noisy_oracle")
@@ -23,17 +23,17 @@ def config_type(name: str):
     """The config dataclass of a backend (None for "none"; the layout module's own for "layout")."""
     name = _canonical(name)
     if name == "remote":
-        from systems.world_models.remote import RemoteConfig
+        from systems.imagination.world_models.remote import RemoteConfig
         return RemoteConfig
     if name == "oracle":
-        from systems.world_models.oracle import OracleConfig
+        from systems.imagination.world_models.oracle import OracleConfig
         return OracleConfig
     if name == "noisy_oracle":
-        from systems.world_models.oracle import NoisyOracleConfig
+        from systems.imagination.world_models.oracle import NoisyOracleConfig
         return NoisyOracleConfig
     if name == "layout":
         try:
-            from systems.world_models import layout
+            from systems.imagination.world_models import layout
         except ImportError as e:
             raise ValueError(f"world model 'layout' is not available: {e}") from e
         return getattr(layout, "LayoutConfig", None)
@@ -69,18 +69,18 @@ def make_world_model(name: str, config=None, scenario=None):
         return NoImagination()
     config = _load_config(key, config)
     if key == "remote":  # a client of scripts/serve_world_model.py (FlashWorld's request format)
-        from systems.world_models.remote import RemoteConfig, RemoteWorldModel
+        from systems.imagination.world_models.remote import RemoteConfig, RemoteWorldModel
         return RemoteWorldModel(config if config is not None else RemoteConfig())
     if key == "layout":
         try:
-            from systems.world_models.layout import LayoutWorldModel
+            from systems.imagination.world_models.layout import LayoutWorldModel
         except ImportError as e:
             raise ValueError(f"world model 'layout' is not available: {e}") from e
         return LayoutWorldModel(config) if config is not None else LayoutWorldModel()
     if scenario is None:
         raise ValueError(f"world model {key!r} is a simulation-only oracle: it needs the scenario "
                          "(the true scene it renders)")
-    from systems.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
+    from systems.imagination.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
     if key == "oracle":
         if config is not None and not isinstance(config, OracleConfig):
             raise ValueError(f"oracle config must be an OracleConfig, got {type(config).__name__}")

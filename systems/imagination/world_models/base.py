@@ -4,7 +4,7 @@
 
 A backend receives the current observation and one camera trajectory expressed in the local
 camera-centred frame Ŵ, and returns imagined Gaussians in Ŵ *at an unknown scale*. The
-imagination stage (systems/imagination.py) then aligns the scale to the observed depth
+imagination stage (systems/imagination/pipeline.py) then aligns the scale to the observed depth
 (median ratio), transforms to W, transfers semantics and fuses.
 
 Frames: Ŵ is the current camera frame C_t in Drake's axes (x right, y down, z forward), so

@@ -1,4 +1,4 @@
-"""LeafSystem wrapper of the occluder-aware trajectory sampler (systems/occluder_sampler.py)."""
+"""LeafSystem wrapper of the occluder-aware trajectory sampler (systems/imagination/occluder_sampler.py)."""
 
 import copy
 
@@ -7,7 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import DiagramBuilder, LeafSystem, OutputPort
 
-from systems.occluder_sampler import SamplerParams, SamplerResult, check_params, sample_trajectories
+from systems.imagination.occluder_sampler import SamplerParams, SamplerResult, check_params, sample_trajectories
 from systems.types import OccupancyMap, RgbdFrame
 
 

@@ -1,4 +1,4 @@
-"""LocalPlanner LeafSystem: a thin wrapper of ``systems.local_planner.local_planner_update``.
+"""LocalPlanner LeafSystem: a thin wrapper of ``systems.control.local_planner.local_planner_update``.
 
 Every ``control_period`` (20 Hz) a periodic unrestricted update reads the inputs, calls the pure
 tick function and stores its ``PlannerMemory`` (an immutable value) as the system's only
@@ -16,8 +16,8 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import (BasicVector, Context, DiagramBuilder, LeafSystem, OutputPort,
                                        State)
 
-from systems.go2_params import Go2Params, load_go2_params
-from systems.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory, PlannerStatus,
+from models.go2.params import Go2Params, load_go2_params
+from systems.control.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory, PlannerStatus,
                                    local_planner_update)
 from systems.types import OccupancyMap
 

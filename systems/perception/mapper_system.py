@@ -1,4 +1,4 @@
-"""The Mapper LeafSystem: a thin wrapper around systems.mapping.integrate_frame."""
+"""The Mapper LeafSystem: a thin wrapper around systems.perception.mapping.integrate_frame."""
 
 from __future__ import annotations
 
@@ -6,9 +6,9 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem, OutputPort
 
 from systems.gaussians import Gaussians
-from systems.mapping import (MapperConfig, MapperState, MapStats, empty_mapper_state, extract_frontiers,
+from systems.perception.mapping import (MapperConfig, MapperState, MapStats, empty_mapper_state, extract_frontiers,
                              gaussians_from_voxels, integrate_frame, occupancy_map, resolve_target_id)
-from systems.segmentation import GroundTruthSegmenter, Segmenter
+from systems.perception.segmentation import GroundTruthSegmenter, Segmenter
 from systems.types import OccupancyMap, RgbdFrame
 
 
@@ -20,9 +20,9 @@ class Mapper(LeafSystem):
     Output ports (all depend on the state only, never directly on the input):
       gaussians_obs (systems.gaussians.Gaussians): observed primitives (read-only arrays).
       occupancy (OccupancyMap): UNKNOWN / FREE / OCCUPIED / NEGATIVE cells + explored mask.
-      frontiers (list[systems.mapping.Frontier]): FREE-UNKNOWN boundary groups, largest first.
-      detections (list[systems.mapping.Detection]): target tracks (``verified`` after 2 frames).
-      map_stats (systems.mapping.MapStats): frame counters and fault counters by kind.
+      frontiers (list[systems.perception.mapping.Frontier]): FREE-UNKNOWN boundary groups, largest first.
+      detections (list[systems.perception.mapping.Detection]): target tracks (``verified`` after 2 frames).
+      map_stats (systems.perception.mapping.MapStats): frame counters and fault counters by kind.
 
     State: one abstract MapperState, updated by a periodic unrestricted update every
     ``config.update_period_s`` (offset 0). The segmenter must be stateless (both shipped ones are).

@@ -3,7 +3,7 @@
 Pipeline (one call of :func:`sample_trajectories`):
 
 1. Back-projection, x(p) = D(p) K⁻¹ [u, v, 1]ᵀ on every ``pixel_stride``-th pixel, pixel centres
-   at (j + 0.5, i + 0.5) (the convention of systems/rgbd_sensor.py and scenes/mesh.py), then to
+   at (j + 0.5, i + 0.5) (the convention of systems/perception/rgbd_sensor.py and scenes/mesh.py), then to
    world with X_WC. Depth 0, negative or non-finite is invalid (DESIGN.md §4).
 2. Ground removal by height: points with z < ``ground_z_max`` (the floor is z = 0 in W, the pose
    comes from the base state). Points above ``max_point_z`` and, when a label image is given,
@@ -948,7 +948,7 @@ def bench_sampler(repeats: int = 30, strides=(1, 2, 4)) -> list[dict]:
     """
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import parse_scenario
-    from systems.go2_params import CameraMount
+    from models.go2.params import CameraMount
     from systems.types import FREE
 
     sc = parse_scenario(_BENCH_SCENE)

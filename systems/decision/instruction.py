@@ -14,7 +14,7 @@ variants map onto them (underneath/beneath/below -> under, on top of -> on, insi
 close to / by -> near). A landmark with no relation word gets "near".
 
 Unknown target words raise InstructionError listing the vocabulary. An optional
-`word_mapper` (e.g. systems.language_prior.LlmDirectionClient.word_mapper()) may map an
+`word_mapper` (e.g. systems.decision.language_prior.LlmDirectionClient.word_mapper()) may map an
 unseen word to a goal category; it is off by default.
 """
 

@@ -68,7 +68,7 @@ import scipy.ndimage
 from scenes import categories
 from systems.gaussians import SOURCE_IMG, make_gaussians
 from systems.nputil import column_max, column_min
-from systems.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
+from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
 
 WHAT = "layout: geometric layout prior (floor/wall planes, extruded occluder), not a generative model"
 
@@ -512,7 +512,7 @@ def _fibonacci_sphere(n: int) -> np.ndarray:
 def _target_of(text: str) -> tuple[int, str] | None:
     if not text or not text.strip():
         return None
-    from systems.instruction import InstructionError, parse_instruction
+    from systems.decision.instruction import InstructionError, parse_instruction
     try:
         task = parse_instruction(None, text)
     except (InstructionError, KeyError, ValueError):
@@ -1020,7 +1020,7 @@ def _merge_ensemble(means, colors, labels, conf, radii, kind, smp, S, voxel):
 class LayoutWorldModel:
     """The `layout` backend: a geometric layout prior (NOT a generative world model).
 
-    ``LayoutWorldModel(config, prior=None)``; ``prior`` is a systems.language_prior.LanguagePrior
+    ``LayoutWorldModel(config, prior=None)``; ``prior`` is a systems.decision.language_prior.LanguagePrior
     (default: the shipped table, ``LanguagePrior.load()``; if it cannot be loaded the uniform prior
     is used and ``prior_source`` says so).
     """
@@ -1031,7 +1031,7 @@ class LayoutWorldModel:
     def __init__(self, config: LayoutConfig | None = None, prior=None):
         self.config = config or LayoutConfig()
         if prior is None and self.config.object_hypotheses:
-            from systems.language_prior import LanguagePrior, LanguagePriorError
+            from systems.decision.language_prior import LanguagePrior, LanguagePriorError
             try:
                 prior = LanguagePrior.load()
             except LanguagePriorError:
@@ -1061,10 +1061,10 @@ def demo_requests(scenario: str = "cat_behind_sofa", width: int = 640, height: i
     import scenes
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import load_scenario
-    from systems.go2_params import load_go2_params
-    from systems.occluder_sampler import SamplerParams, sample_trajectories
+    from models.go2.params import load_go2_params
+    from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
     from systems.types import RgbdFrame
-    from systems.world_models.base import X_WhatC_from_world
+    from systems.imagination.world_models.base import X_WhatC_from_world
 
     sc = load_scenario(Path(scenes.__file__).with_name("builtin") / f"{scenario}.yaml")
     cam = load_go2_params().camera

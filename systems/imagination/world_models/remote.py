@@ -3,7 +3,7 @@
 Both ends of the wire live here:
 
 * :class:`RemoteWorldModel` (the client, name ``"remote"``) implements the WorldModel protocol:
-  it converts one trajectory to FlashWorld's request (systems/world_models/flashworld_format.py:
+  it converts one trajectory to FlashWorld's request (systems/imagination/world_models/flashworld_format.py:
   camera 0 = the current view, then the trajectory, OpenGL camera-to-world poses, real-first
   quaternions), POSTs it to ``{base_url}/imagine`` under one deadline with bounded exponential
   backoff (only on connection errors and 5xx), caps the response size, and parses the 3DGS PLY
@@ -35,7 +35,7 @@ import statistics
 import threading
 import time
 
-from systems.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
+from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
 
 SERVICE_VERSION = "1.0"
 API_NAME = "flashworld-compatible /imagine"
@@ -130,7 +130,7 @@ class RemoteWorldModel:
             import httpx
         except ImportError as e:  # pragma: no cover - depends on the installed extras
             raise ValueError("world model 'remote' needs httpx (pip install '.[remote]')") from e
-        from systems.world_models import flashworld_format  # noqa: F401 - fail early if missing
+        from systems.imagination.world_models import flashworld_format  # noqa: F401 - fail early if missing
 
         self.config = cfg = config or RemoteConfig()
         url = str(cfg.base_url).rstrip("/")
@@ -265,8 +265,8 @@ class RemoteWorldModel:
         return doc
 
     def imagine(self, request: ImaginationRequest) -> ImaginedScene:
-        from systems.world_models import flashworld_format as fw
-        from systems.world_models.ply_io import PlyFormatError
+        from systems.imagination.world_models import flashworld_format as fw
+        from systems.imagination.world_models.ply_io import PlyFormatError
 
         t0 = time.perf_counter()
         deadline = time.monotonic() + float(self.config.timeout_s)
@@ -380,7 +380,7 @@ def create_app(backend, config: ServiceConfig | None = None):
     from starlette.requests import ClientDisconnect
 
     from systems.gaussians import gaussians_problems
-    from systems.world_models import flashworld_format as fw
+    from systems.imagination.world_models import flashworld_format as fw
 
     cfg = config or ServiceConfig()
     st = _ServiceState(backend, cfg)
@@ -634,8 +634,8 @@ def bench_remote(repeats: int = 10, load_duration_s: float = 60.0, clients: int 
     trajectory of a ``width`` x ``height`` request (target: <= 30 ms added), the transport alone
     (an echo backend), the codec steps, and a load test of ``clients`` concurrent clients for
     ``load_duration_s`` seconds against the layout backend (target: 0 failed requests)."""
-    from systems.world_models import flashworld_format as fw
-    from systems.world_models.layout import LayoutWorldModel, demo_requests
+    from systems.imagination.world_models import flashworld_format as fw
+    from systems.imagination.world_models.layout import LayoutWorldModel, demo_requests
 
     load0 = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
     reqs = demo_requests(width=width, height=height)

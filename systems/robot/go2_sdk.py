@@ -18,7 +18,7 @@ What the SDK offers and what this uses (read from the SDK's source):
     the robot gone, every SDK call blocks. So the Drake loop never calls the SDK: it posts the
     command to :class:`Go2Link`'s sender thread, which calls Move / StopMove at the command rate.
 
-Safety (systems/safety.py): the sender thread runs a wall-clock watchdog: no fresh command from
+Safety (systems/control/safety.py): the sender thread runs a wall-clock watchdog: no fresh command from
 the Drake loop within 0.3 s, or no sport-mode state within ``state_timeout_s`` (robot or its
 link gone) -> StopMove (once per onset, counted). A zero command is sent as StopMove (once, on
 the transition), and ``close()`` (also at interpreter exit) ends in StopMove.
@@ -41,8 +41,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import BasicVector, Context, LeafSystem, State
 
-from systems.go2_params import Go2Limits
-from systems.safety import WallClockWatchdog, clamp_command
+from models.go2.params import Go2Limits
+from systems.control.safety import WallClockWatchdog, clamp_command
 
 SPORT_STATE_TOPIC = "rt/sportmodestate"
 DEFAULT_DOMAIN_ID = 0  # the Go2's DDS domain

@@ -2,7 +2,7 @@
 
 This module is the only place where OpenGL camera axes appear. Everything else in the project
 uses Drake's camera axes (x right, y down, z forward) and the local frame Ŵ = the current camera
-frame (systems/world_models/base.py).
+frame (systems/imagination/world_models/base.py).
 
 Request (``POST /imagine``, JSON, UTF-8)
 ----------------------------------------
@@ -82,8 +82,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from systems.gaussians import SOURCE_IMG, Gaussians, make_gaussians
-from systems.world_models.base import ImaginationRequest
-from systems.world_models.ply_io import PlyFormatError, SplatCloud, read_ply, to_ply_bytes
+from systems.imagination.world_models.base import ImaginationRequest
+from systems.imagination.world_models.ply_io import PlyFormatError, SplatCloud, read_ply, to_ply_bytes
 
 __all__ = [
     "F", "FLASHWORLD_RESOLUTION", "RequestLimits", "RequestError", "DecodedRequest",

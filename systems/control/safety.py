@@ -8,13 +8,13 @@ Three guards, each a pure function so tests hit them without a Simulator:
 - ``watchdog_reason``: "command_timeout" when no fresh command arrived within
   ``command_timeout_s`` (0.3 s), "sensor_timeout" when the camera frames stopped for
   ``sensor_timeout_s`` (0.5 s), "" when all is fresh. Either one commands a stop: zero velocity
-  here, and on the robot the Go2 interface (systems/go2_sdk.py) turns a zero command into
+  here, and on the robot the Go2 interface (systems/robot/go2_sdk.py) turns a zero command into
   ``SportClient.StopMove()``.
 - ``safety_update``: one tick: the safe command plus the counted faults (one count per fault
   ONSET, so a 3 s outage is one fault, and ``stop_ticks`` counts the ticks spent stopped).
 
 What it does not duplicate: collision checking. Only locally collision-checked motion
-executes because the LocalPlanner's safety filter (systems/local_planner.py, counted in
+executes because the LocalPlanner's safety filter (systems/control/local_planner.py, counted in
 ``PlannerStatus.safety_stops``) already zeroes any command whose swept disc meets an occupied
 or unknown cell; this layer sits after it and only guards limits and freshness.
 
@@ -32,7 +32,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem, OutputPort, State
 
-from systems.go2_params import Go2Limits
+from models.go2.params import Go2Limits
 from systems.types import RgbdFrame
 
 COMMAND_TIMEOUT = "command_timeout"

@@ -1,6 +1,6 @@
 """The Mapper's pure core: RGB-D frames -> observed Gaussians, 2D occupancy, frontiers, detections.
 
-Everything here is a function on numpy arrays and dataclasses; ``systems/mapper_system.py`` wraps
+Everything here is a function on numpy arrays and dataclasses; ``systems/perception/mapper_system.py`` wraps
 ``integrate_frame`` in a LeafSystem. One frame goes through:
 
 1. Validation (faults counted by kind in ``MapStats.faults``; a bad frame is skipped whole).
@@ -34,7 +34,7 @@ from scipy import ndimage
 from scenes import categories
 from systems.gaussians import SOURCE_OBS, Gaussians
 from systems.nputil import column_max, column_min
-from systems.segmentation import GroundTruthSegmenter
+from systems.perception.segmentation import GroundTruthSegmenter
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap, RgbdFrame
 
 # Fault kinds counted in MapStats.faults ("skip" = the frame is not integrated).
@@ -1106,7 +1106,7 @@ def integrate_frame(state: MapperState, frame: RgbdFrame, config: MapperConfig, 
 
     A frame is new when its timestamp is finite, >= 0 and greater than the last one received.
     Bad frames are skipped and counted (see FAULT_KINDS); nothing here raises on bad input.
-    ``segmenter`` (systems.segmentation.Segmenter) defaults to the frame's ground-truth labels.
+    ``segmenter`` (systems.perception.segmentation.Segmenter) defaults to the frame's ground-truth labels.
     """
     try:
         ts = float(frame.timestamp)

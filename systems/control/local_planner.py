@@ -38,7 +38,7 @@ One control tick (``local_planner_update``, 20 Hz) goes:
    in known free space instead). A footprint that already overlaps a hazard cell may back out
    but never push deeper into it, nor touch another one.
 
-Everything the LeafSystem (``systems.local_planner_system``) keeps between ticks is one immutable
+Everything the LeafSystem (``systems.control.local_planner_system``) keeps between ticks is one immutable
 ``PlannerMemory`` value.
 """
 
@@ -53,7 +53,7 @@ import ruckig
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
-from systems.go2_params import Go2Params, load_go2_params
+from models.go2.params import Go2Params, load_go2_params
 from systems.nputil import column_max, column_min
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 

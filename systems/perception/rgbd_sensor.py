@@ -27,7 +27,7 @@ its abstract state:
 Optional depth noise (off by default) models a D435-like stereo camera: Gaussian noise with
 sigma(z) = a * z^2 and random dropouts (pixels set to 0). It is drawn from a generator seeded by
 (seed, frame index), so a Context (which holds the frame index) fully determines the images.
-The Go2's own geometry has no perception role (systems/go2_plant.py) and never appears.
+The Go2's own geometry has no perception role (systems/robot/go2_plant.py) and never appears.
 """
 
 import dataclasses
@@ -52,7 +52,7 @@ from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, State
 from pydrake.systems.sensors import CameraInfo, Image, PixelType, RgbdSensor
 
 from scenes import categories
-from systems.go2_params import Go2Params
+from models.go2.params import Go2Params
 from systems.types import RgbdFrame
 
 RESERVED_LABEL_MIN = 32764  # Drake's kDontCare, kDoNotRender, kEmpty, kUnspecified are >= this

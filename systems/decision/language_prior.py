@@ -3,7 +3,7 @@
 This is the offline stand-in for the paper's GPT-4o direction judgment (Sec. 4, App. A/G).
 Two sources, both clearly labelled in `LanguagePrior.source`:
 
-* ``LanguagePrior.load()`` reads the precomputed table ``systems/data/language_prior.json``,
+* ``LanguagePrior.load()`` reads the precomputed table ``systems/decision/data/language_prior.json``,
   built by ``scripts/build_language_prior.py`` from a real pretrained sentence-embedding model
   (sentence-transformers/all-MiniLM-L6-v2). No model is imported at run time: this module
   needs only the standard library, numpy and ``scenes``.
@@ -349,7 +349,7 @@ class LlmDirectionClient:
         return name
 
     def word_mapper(self):
-        """A callable for systems.instruction.parse_instruction(word_mapper=...)."""
+        """A callable for systems.decision.instruction.parse_instruction(word_mapper=...)."""
         return lambda word: self.map_word(word)
 
 

@@ -34,9 +34,9 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from systems.gaussians import SOURCE_IMG, Gaussians, select_gaussians
-from systems.imagination import ImaginationConfig, imagine_futures
-from systems.navigator_system import ImaginedFuture
-from systems.occluder_sampler import CameraTrajectory, SamplerResult, look_at_poses
+from systems.imagination.pipeline import ImaginationConfig, imagine_futures
+from systems.decision.navigator_system import ImaginedFuture
+from systems.imagination.occluder_sampler import CameraTrajectory, SamplerResult, look_at_poses
 from systems.types import UNKNOWN, OccupancyMap, RgbdFrame
 
 MODES = ("sim_time", "threaded")

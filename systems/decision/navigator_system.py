@@ -20,16 +20,16 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from scenes import categories
-from systems.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
+from systems.decision.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
 from systems.gaussians import Gaussians
-from systems.language_prior import LanguagePrior
-from systems.local_planner import NavigationGoal
+from systems.decision.language_prior import LanguagePrior
+from systems.control.local_planner import NavigationGoal
 from systems.types import OccupancyMap
-from systems.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks, imagined_candidates,
+from systems.decision.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks, imagined_candidates,
                                with_imagined,
                                make_candidates, observation_value_map, reachable_mask, thin_history,
                                traversable_mask)
-from systems.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
+from systems.decision.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
 
 POLICIES = ("value_map", "frontier", "random")
 

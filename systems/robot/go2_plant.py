@@ -43,7 +43,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import BodyIndex, Frame, ModelInstanceIndex, PlanarJoint
 from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem
 
-from systems.go2_params import GO2_DIR, Go2Limits, Go2Params
+from models.go2.params import GO2_DIR, Go2Limits, Go2Params
 
 GO2_SDF = GO2_DIR / "go2.sdf"
 

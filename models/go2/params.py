@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_load_typed
 
-GO2_DIR = Path(__file__).resolve().parent.parent / "models" / "go2"
+GO2_DIR = Path(__file__).resolve().parent
 GO2_YAML = GO2_DIR / "go2.yaml"
 
 

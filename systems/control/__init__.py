@@ -1,0 +1,1 @@
+"""Control: the ruckig-smoothed local planner and the safety filter."""

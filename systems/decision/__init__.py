@@ -1,0 +1,1 @@
+"""Decision: observation value map, FAVM, waypoint selection, language prior, instruction parsing, navigator systems."""

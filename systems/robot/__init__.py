@@ -1,0 +1,1 @@
+"""Robot: the simulated Go2 plant, the Go2 SDK link, the RealSense source and recording."""

@@ -1,0 +1,1 @@
+"""Simulation only: ground-truth monitors, fault injection and the scripted (ground-truth) demo policy."""
