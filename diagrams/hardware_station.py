@@ -18,11 +18,11 @@ import math
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
-from scenes.scenario import Scenario
 from models.go2.params import load_go2_params
+from scenes.scenario import Scenario
+from systems.control.safety import SafetyConfig, SafetyFilter
 from systems.robot.go2_sdk import Go2Interface, Go2Link, Go2SdkConfig, init_dds
 from systems.robot.realsense_source import RealSenseConfig, RealSenseSource, make_camera
-from systems.control.safety import SafetyConfig, SafetyFilter
 
 
 @dataclasses.dataclass(kw_only=True)

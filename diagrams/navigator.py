@@ -21,21 +21,22 @@ import dataclasses
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
+from models.go2.params import Go2Params, load_go2_params
+from systems.control.grid_search import reachable_clearance
+from systems.control.local_planner_system import LocalPlanner
+from systems.control.planner_config import LocalPlannerConfig
+from systems.control.safety import AddSafetyFilter, SafetyConfig
 from systems.decision.instruction import NavigationTask, parse_instruction
 from systems.decision.language_prior import LanguagePrior
-from systems.control.local_planner import LocalPlannerConfig, reachable_clearance
-from systems.control.local_planner_system import LocalPlanner
-from systems.perception.mapper_system import Mapper
-from systems.perception.mapping import MapperConfig
 from systems.decision.navigator_system import (CommandMux, FavmSystem, FavmSystemParams, NavigatorParams,
-                                      ObservationValueMapSystem, WaypointSelectorSystem,
-                                      landmark_relevance_by_label)
+                                               ObservationValueMapSystem, WaypointSelectorSystem,
+                                               landmark_relevance_by_label)
+from systems.decision.value_map import ValueMapParams
 from systems.imagination.async_imagination import AsyncImagination, AsyncImaginationParams
-from models.go2.params import Go2Params, load_go2_params
 from systems.imagination.occluder_sampler import SamplerParams
 from systems.imagination.occluder_sampler_system import OccluderSampler
-from systems.control.safety import AddSafetyFilter, SafetyConfig
-from systems.decision.value_map import ValueMapParams
+from systems.perception.mapper_config import MapperConfig
+from systems.perception.mapper_system import Mapper
 
 
 @dataclasses.dataclass(kw_only=True)

@@ -25,12 +25,12 @@ from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant, Multibody
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 
 from diagrams.meshcat_viz import AddMeshcatVisualization
+from models.go2.params import load_go2_params
 from scenes.drake_scene import AddScene
 from scenes.geometry import Primitive, scene_primitives
 from scenes.scenario import Scenario
-from models.go2.params import load_go2_params
-from systems.robot.go2_plant import AddGo2, SetGo2Pose
 from systems.perception.rgbd_sensor import AddRgbdSensor, SensorConfig
+from systems.robot.go2_plant import AddGo2, SetGo2Pose
 from systems.sim.sim_monitors import AddGroundTruthMonitor, MonitorConfig
 
 

@@ -29,10 +29,11 @@ from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.navigator import AddNavigator, ConnectNavigator, NavigatorConfig, make_task
 from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
-from evaluation.metrics import GroundTruth, episode_metrics
-from scenes.grid import build_nav_grid
-from scenes.scenario import Scenario
+from evaluation.metrics import episode_metrics
 from models.go2.params import load_go2_params
+from scenes.grid import build_nav_grid
+from scenes.ground_truth import GroundTruth
+from scenes.scenario import Scenario
 from systems.decision.navigator_system import NavigatorParams
 from systems.perception.rgbd_sensor import SensorConfig
 

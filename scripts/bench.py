@@ -47,7 +47,7 @@ def timeit(fn, repeat: int = 20, warmup: int = 2, key: str = ""):
 def bench_value_map(repeat: int = 20) -> list[dict]:
     from systems.types import FREE, OccupancyMap
     from systems.decision.value_map import (ValueMapParams, bin_landmarks, make_candidates, observation_value_map,
-                                   reachable_mask, traversable_mask)
+                                            reachable_mask, traversable_mask)
     from systems.decision.waypoint_selector import SelectorParams, SelectorState, select_waypoint
 
     rng = np.random.default_rng(0)
@@ -196,16 +196,17 @@ def bench_harness(episodes: int = 4, max_steps: int = 20) -> list[dict]:
     return rows
 
 
-# (module, function) pairs; modules that do not exist yet are reported as missing.
+# (module, function) pairs. Every entry must import: a registered bench that cannot be imported
+# stops the run with an error before anything is timed (tests/test_bench_registry.py checks it).
 STAGES = [
     ("bench_sim", "bench_simulation"),
-    ("scenes.generator", "bench_generator"),
+    ("scenes.generator.benchmarks", "bench_generator"),
     ("bench_mapping", "bench_mapper"),
-    ("systems.control.local_planner", "bench_local_planner"),
+    ("systems.control.benchmarks", "bench_local_planner"),
     ("systems.imagination.occluder_sampler", "bench_sampler"),
     ("systems.imagination.world_models.ply_io", "bench_ply"),
     ("systems.imagination.world_models.layout", "bench_layout"),
-    ("systems.imagination.pipeline", "bench_imagination"),
+    ("systems.imagination.benchmarks", "bench_imagination"),
     ("systems.imagination.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),
     (__name__, "bench_favm"),
@@ -216,22 +217,39 @@ STAGES = [
 ]
 
 
+class BenchRegistryError(RuntimeError):
+    """A registered bench that cannot be imported (a moved or renamed module, a missing function)."""
+
+
+def resolve_benches(entries) -> list:
+    """The bench functions of (module, function) entries; raises BenchRegistryError naming every
+    entry that does not import, with the underlying error."""
+    fns, bad = [], []
+    for mod_name, fn_name in entries:
+        try:
+            mod = sys.modules[__name__] if mod_name == __name__ else importlib.import_module(mod_name)
+            fns.append(getattr(mod, fn_name))
+        except (ImportError, AttributeError) as e:
+            bad.append(f"{mod_name}.{fn_name}: {type(e).__name__}: {e}")
+    if bad:
+        raise BenchRegistryError("registered benches that cannot be imported:\n  " + "\n  ".join(bad))
+    return fns
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", default="", help="comma-separated substrings of function names to run")
     ap.add_argument("--json", default="", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     only = [s for s in args.only.split(",") if s]
+    selected = [(m, f) for m, f in STAGES if not only or any(s in f or s in m for s in only)]
+    try:
+        benches = resolve_benches(selected)
+    except BenchRegistryError as e:
+        print(f"bench.py: {e}", file=sys.stderr)
+        return 2
     rows = []
-    for mod_name, fn_name in STAGES:
-        if only and not any(s in fn_name or s in mod_name for s in only):
-            continue
-        try:
-            mod = sys.modules[__name__] if mod_name == __name__ else importlib.import_module(mod_name)
-            fn = getattr(mod, fn_name)
-        except (ImportError, AttributeError) as e:
-            rows.append(dict(name=f"{mod_name}.{fn_name}", error=f"missing: {e}"))
-            continue
+    for (mod_name, fn_name), fn in zip(selected, benches):
         t0 = time.perf_counter()
         try:
             out = fn()
@@ -259,7 +277,7 @@ def main(argv=None) -> int:
     print(f"peak RSS of the benchmark process: {peak_mb:.0f} MB; cpus: {os.cpu_count()}")
     if args.json:
         Path(args.json).write_text(json.dumps(dict(rows=rows, peak_rss_mb=peak_mb), indent=1, default=float))
-    return 0
+    return 1 if any("error" in r for r in rows) else 0
 
 
 if __name__ == "__main__":

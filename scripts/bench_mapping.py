@@ -20,8 +20,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
 
-from systems.perception import mapping as M  # noqa: E402
+from systems.perception.frontiers import extract_frontiers  # noqa: E402
+from systems.perception.mapper_config import MapperConfig, resolve_target_id  # noqa: E402
+from systems.perception.mapping import MapperState, empty_mapper_state, integrate_frame  # noqa: E402
+from systems.perception.observation import FrameObservation  # noqa: E402
+from systems.perception.occupancy import occupancy_map  # noqa: E402
+from systems.perception.voxel_map import gaussians_from_voxels, integrate_points  # noqa: E402
 from systems.types import RgbdFrame  # noqa: E402
+from systems.voxels import voxel_keys  # noqa: E402
 
 SCENE = Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml"
 
@@ -53,7 +59,7 @@ def render_frames(n: int = 12, width: int = 640, height: int = 480) -> list[Rgbd
     return frames
 
 
-def prefilled_state(config: M.MapperConfig, n_voxels: int = 200_000, seed: int = 0) -> M.MapperState:
+def prefilled_state(config: MapperConfig, n_voxels: int = 200_000, seed: int = 0) -> MapperState:
     """A state whose voxel map holds ``n_voxels`` distinct voxels spread over a 30 x 30 x 2.5 m box."""
     rng = np.random.default_rng(seed)
     vs = config.voxel_size
@@ -61,18 +67,18 @@ def prefilled_state(config: M.MapperConfig, n_voxels: int = 200_000, seed: int =
     while len(pts) < n_voxels:
         cand = rng.uniform([-12, -12, 0], [18, 18, 2.5], size=(int(n_voxels * 1.2), 3))
         pts = np.concatenate([pts, cand])
-        _, first = np.unique(M.voxel_keys(pts, vs), return_index=True)
+        _, first = np.unique(voxel_keys(pts, vs), return_index=True)
         pts = pts[np.sort(first)]
     pts = pts[:n_voxels]
     n = len(pts)
-    obs = M.FrameObservation(points=pts, depth=np.full(n, 2.0), colors=np.full((n, 3), 0.5, np.float32),
+    obs = FrameObservation(points=pts, depth=np.full(n, 2.0), colors=np.full((n, 3), 0.5, np.float32),
                              labels=rng.integers(0, 32, n).astype(np.int32), label_conf=np.ones(n, np.float32),
                              height=pts[:, 2], klass=np.zeros(n, np.int8), p_WC=np.array([1.0, 1.0, 0.45]),
                              camera_height=0.45, plane=(0, 0, 0, 1.0, 1.0), floor_fit_ok=True,
                              footprint=np.full(n, 0.01), grid_class=np.zeros((0, 0), np.int8),
                              grid_xy=np.zeros((0, 0, 2)), grid_height=np.zeros((0, 0), np.float32), grid_up=np.zeros((0, 0), bool), column_dir=np.zeros((0, 2)), max_range=5.0, pixel_pitch=0.01, noreturn_floor_xy=np.zeros((0, 2)))
-    state = M.empty_mapper_state(config)
-    return dataclasses.replace(state, voxels=M.integrate_points(state.voxels, obs, -10.0, config))
+    state = empty_mapper_state(config)
+    return dataclasses.replace(state, voxels=integrate_points(state.voxels, obs, -10.0, config))
 
 
 class _Timer:
@@ -106,40 +112,40 @@ def _time_integrate(frames, config, state, repeats, target_id=0, segmenter=None)
             ts += 0.2
             f = dataclasses.replace(f, timestamp=ts)
             with timer:
-                state = M.integrate_frame(state, f, config, segmenter=segmenter, target_id=target_id)
+                state = integrate_frame(state, f, config, segmenter=segmenter, target_id=target_id)
     return timer, state
 
 
 def bench_mapper(repeats: int = 3, n_frames: int = 12) -> list[dict]:
     rows = []
     frames = render_frames(n_frames)
-    target = M.resolve_target_id("cat")
+    target = resolve_target_id("cat")
     for stride in (4, 2):
-        cfg = M.MapperConfig(pixel_stride=stride)
+        cfg = MapperConfig(pixel_stride=stride)
         st0 = prefilled_state(cfg)
         timer, st = _time_integrate(frames, cfg, st0, repeats, target)
         rows.append(timer.row(f"mapper.integrate_frame 640x480 stride={stride}",
                               f"GT segmentation, map 200k -> {len(st.voxels)} primitives, "
                               f"~{st.stats.last_points} points/frame, 40x40 m grid"))
     # At the memory bound: eviction active (hysteresis: one eviction every few frames).
-    cfg = M.MapperConfig(pixel_stride=4, max_primitives=200_000)
+    cfg = MapperConfig(pixel_stride=4, max_primitives=200_000)
     timer, st = _time_integrate(frames, cfg, prefilled_state(cfg, 200_000), repeats, target)
     rows.append(timer.row("mapper.integrate_frame at max_primitives=200k (eviction)",
                           f"stride 4; evicted {st.stats.evicted_total} in total (to 90% of the bound when over it)"))
     # Outputs.
-    cfg = M.MapperConfig(pixel_stride=4)
+    cfg = MapperConfig(pixel_stride=4)
     _, st = _time_integrate(frames, cfg, prefilled_state(cfg), 1, target)
-    occ = M.occupancy_map(st.grid)
+    occ = occupancy_map(st.grid)
     timer = _Timer()
     for _ in range(20):
         with timer:
-            fr = M.extract_frontiers(occ, cfg.frontier_min_cells, st.grid.bbox)
+            fr = extract_frontiers(occ, cfg.frontier_min_cells, st.grid.bbox)
     rows.append(timer.row("mapper.extract_frontiers", f"800x800 grid, explored bbox {st.grid.bbox}, {len(fr)} "
                                                       f"frontiers (frontiers port, once per map change)"))
     timer = _Timer()
     for _ in range(20):
         with timer:
-            M.gaussians_from_voxels(st.voxels)
+            gaussians_from_voxels(st.voxels)
     rows.append(timer.row("mapper.gaussians_from_voxels", f"{len(st.voxels)} primitives (gaussians_obs port, "
                                                           f"once per map change)"))
     rows.append(_bench_system(frames, repeats))
@@ -165,7 +171,7 @@ def _bench_system(frames, repeats) -> dict:
             k = int(round(context.get_time() / self._period))
             output.set_value(dataclasses.replace(self._frames[k % len(self._frames)], timestamp=k * self._period))
 
-    cfg = M.MapperConfig(pixel_stride=4, target_category="cat")
+    cfg = MapperConfig(pixel_stride=4, target_category="cat")
     builder = DiagramBuilder()
     player = builder.AddSystem(FramePlayer(frames, cfg.update_period_s))
     mapper = AddMapper(builder, cfg, rgbd_port=player.get_output_port(0))

@@ -33,7 +33,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
-from evaluation.metrics import GroundTruth
+from scenes.ground_truth import GroundTruth
 from scenes.grid import build_nav_grid
 from scenes.scenario import Scenario, parse_scenario
 from models.go2.params import load_go2_params

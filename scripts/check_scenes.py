@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from evaluation.metrics import GroundTruth
+from scenes.ground_truth import GroundTruth
 from scenes import categories
 from scenes.generator import FAMILIES, generate
 from scenes.geometry import PIT_DEPTH, pose_xyz_yaw, scene_primitives

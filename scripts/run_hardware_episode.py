@@ -121,7 +121,8 @@ def run_hardware_episode(args) -> dict:
     from diagrams.navigator import AddNavigator, ConnectNavigator, make_task
     from diagrams.station import MakeNavigationStation
     from evaluation.episode import _add_navigator_stats, navigator_config_for_variant
-    from evaluation.metrics import GroundTruth, episode_metrics
+    from evaluation.metrics import episode_metrics
+    from scenes.ground_truth import GroundTruth
     from go2_emulator import gt_totals, read_gt_log
     from scenes.grid import build_nav_grid
     from scenes.scenario import load_scenario

@@ -93,12 +93,16 @@ def build_decision(scenario_path: str, world_model: str, *, beta: float = 0.5, l
     from systems.decision.favm import FavmParams, FusedPrimitives, compute_favm
     from systems.gaussians import Gaussians
     from models.go2.params import load_go2_params
-    from systems.imagination.pipeline import ImaginationConfig, imagine_futures
+    from systems.imagination.config import ImaginationConfig
+    from systems.imagination.pipeline import imagine_futures
     from systems.imagination.imagination_viz import render_start_frame
     from systems.decision.instruction import parse_instruction
     from systems.decision.language_prior import LanguagePrior
-    from systems.perception.mapping import (MapperConfig, empty_mapper_state, extract_frontiers, gaussians_from_voxels,
-                                 integrate_frame, occupancy_map)
+    from systems.perception.frontiers import extract_frontiers
+    from systems.perception.mapper_config import MapperConfig
+    from systems.perception.mapping import empty_mapper_state, integrate_frame
+    from systems.perception.occupancy import occupancy_map
+    from systems.perception.voxel_map import gaussians_from_voxels
     from systems.decision.navigator_system import compute_value_map, landmark_relevance_by_label
     from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
     from systems.types import RgbdFrame

@@ -58,7 +58,9 @@ def main(argv=None) -> int:
     from scenes.grid import build_nav_grid
     from scenes.scenario import load_scenario
     from models.go2.params import load_go2_params
-    from systems.imagination.pipeline import ImaginationConfig, depth_to_gaussians, imagine_futures
+    from systems.imagination.config import ImaginationConfig
+    from systems.imagination.pipeline import imagine_futures
+    from systems.imagination.rendering import depth_to_gaussians
     from systems.imagination.imagination_viz import draw_imagination_figure, imagination_summary, render_start_frame
     from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
     from systems.imagination.world_models.registry import make_world_model

@@ -9,6 +9,8 @@ import dataclasses
 
 import numpy as np
 
+from systems.gaussians import Gaussians
+
 
 @dataclasses.dataclass(kw_only=True)
 class RgbdFrame:
@@ -85,3 +87,18 @@ class OccupancyMap:
 
     def in_bounds(self, row, col):
         return (row >= 0) & (row < self.cells.shape[0]) & (col >= 0) & (col < self.cells.shape[1])
+
+
+@dataclasses.dataclass(kw_only=True)
+class ImaginedFuture:
+    """The latest valid fused future published by the imagination stage."""
+
+    gaussians: Gaussians = dataclasses.field(default_factory=Gaussians)  # G_img in W (source = img)
+    created_time: float = -1.0  # s, sim time the result became available; < 0 = none yet
+    trajectories: list = dataclasses.field(default_factory=list)  # CameraTrajectory it came from
+    is_oracle: bool = False
+    backend: str = "none"
+
+    @property
+    def valid(self) -> bool:
+        return self.created_time >= 0 and len(self.gaussians) > 0

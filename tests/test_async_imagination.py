@@ -8,7 +8,7 @@ import pytest
 from evaluation.episode import EpisodeConfig, navigator_config_for_variant, run_episode
 from scenes.scenario import load_scenario
 from systems.imagination.async_imagination import (AsyncImaginationParams, _State, select_trajectories, trigger_reason,
-                                       widen_trajectory)
+                                                   widen_trajectory)
 from systems.gaussians import make_gaussians
 from systems.imagination.occluder_sampler import CameraTrajectory, Occluder, SamplerResult, look_at_poses
 from systems.imagination.world_models.base import ImaginedScene

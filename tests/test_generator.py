@@ -1,4 +1,4 @@
-"""Tests of the procedural scene generator (scenes/generator.py) on a few seeds per family.
+"""Tests of the procedural scene generator (scenes/generator/) on a few seeds per family.
 
 The full 150-scene check is scripts/check_scenes.py. Visibility and the hazard-free path are
 re-computed here independently of the generator (analytic surface samples instead of mesh
@@ -16,9 +16,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from evaluation.metrics import GroundTruth
+from scenes.ground_truth import GroundTruth
 from scenes import categories
-from scenes.generator import FAMILIES, bench_generator, generate
+from scenes.generator import FAMILIES, generate
+from scenes.generator.benchmarks import bench_generator
 from scenes.geometry import PIT_DEPTH, pose_xyz_yaw, scene_primitives
 from scenes.grid import build_nav_grid
 from scenes.mesh import SceneRaycaster, scenario_mesh

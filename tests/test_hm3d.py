@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from evaluation.metrics import GroundTruth
+from scenes.ground_truth import GroundTruth
 from scenes import categories
 from scenes.hm3d import (
     Hm3dError,

@@ -11,11 +11,16 @@ from hypothesis import strategies as st
 from scenes import categories
 from scenes.scenario import load_scenario
 from systems.gaussians import SOURCE_IMG, SOURCE_OBS, Gaussians, make_gaussians
-from systems.imagination.pipeline import (ImaginationConfig, LabelledView, align_scale, estimate_scale, fuse,
-                                 imagine_futures, splat_depth, to_world, transfer_labels, voxel_keys)
+from systems.imagination.alignment import align_scale, estimate_scale, to_world
+from systems.imagination.config import ImaginationConfig
+from systems.imagination.fusion import fuse
+from systems.imagination.pipeline import imagine_futures
+from systems.imagination.rendering import splat_depth
+from systems.imagination.transfer import LabelledView, transfer_labels
 from systems.imagination.imagination_viz import imagination_summary, render_start_frame
 from systems.imagination.occluder_sampler import CameraTrajectory, SamplerParams, sample_trajectories
 from systems.types import RgbdFrame
+from systems.voxels import shifted_voxel_keys as voxel_keys
 from systems.imagination.world_models.base import ImaginedScene, NoImagination
 from systems.imagination.world_models.oracle import OracleConfig, OracleWorldModel
 
@@ -414,7 +419,7 @@ def test_align_and_to_world_roundtrip():
 
 def test_pipeline_never_changes_the_observed_map(start):
     _, frame, _, caster, sr = start
-    from systems.imagination.pipeline import depth_to_gaussians
+    from systems.imagination.rendering import depth_to_gaussians
     g_obs = depth_to_gaussians(frame.depth, frame.K, frame.X_WC, rgb=frame.rgb, labels=frame.labels,
                                stride=2, voxel=0.05)
     snapshot = {k: getattr(g_obs, k).copy() for k in ("means", "labels", "confidences", "source")}

@@ -4,7 +4,7 @@ import pytest
 
 from scenes import categories
 from systems.decision.instruction import (RELATIONS, InstructionError, LandmarkHint, NavigationTask,
-                                 parse_instruction)
+                                          parse_instruction)
 
 
 def hints(task: NavigationTask) -> list[tuple[str, str, str]]:

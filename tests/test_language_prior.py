@@ -15,7 +15,7 @@ from scenes import categories
 from scenes.scenario import ROOM_TYPES
 from systems.decision.instruction import parse_instruction
 from systems.decision.language_prior import (DEFAULT_TABLE, LanguagePrior, LanguagePriorError,
-                                    LlmDirectionClient, LlmDirectionConfig)
+                                             LlmDirectionClient, LlmDirectionConfig)
 
 REPO = Path(__file__).resolve().parents[1]
 OBJECTS = [c.name for c in categories.all_categories() if c.kind == "object"]

@@ -13,10 +13,10 @@ from models.go2.params import load_go2_params
 from systems.gaussians import SOURCE_IMG, gaussians_problems
 from systems.decision.language_prior import LanguagePrior
 from systems.imagination.world_models.base import (ImaginationRequest, WorldModel, WorldModelError,
-                                       X_WhatC_from_world)
+                                                   X_WhatC_from_world)
 from systems.imagination.world_models.layout import (KIND_FLOOR, KIND_HYPOTHESIS, KIND_REPROJECTED,
-                                         LayoutConfig, LayoutWorldModel, carved, fit_floor,
-                                         observe)
+                                                     LayoutConfig, LayoutWorldModel, carved, fit_floor,
+                                                     observe)
 
 # A 6 x 5 m room, a sofa 2.4 m in front of the camera, a cat behind it; every wall within range.
 ROOM_YAML = """

@@ -15,10 +15,11 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantValueSource
 
 from models.go2.params import load_go2_params
-from systems.control.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory,
-                                   clearance_margins, local_planner_update, make_map_view,
-                                   motion_is_safe, plan_path)
+from systems.control.grid_search import clearance_margins, make_map_view, plan_path
+from systems.control.local_planner import PlannerMemory, local_planner_update
 from systems.control.local_planner_system import AddLocalPlanner, LocalPlanner
+from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
+from systems.control.tracking import motion_is_safe
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 
 PARAMS = load_go2_params()

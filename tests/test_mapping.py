@@ -1,4 +1,5 @@
-"""Tests of the Mapper core (systems/perception/mapping.py), Gaussians helpers and the Mapper LeafSystem."""
+"""Tests of the Mapper core (systems/perception/mapping.py and the modules it builds on: mapper_config,
+observation, voxel_map, occupancy, frontiers, detections), Gaussians helpers and the Mapper LeafSystem."""
 
 import copy
 import dataclasses
@@ -12,11 +13,18 @@ from hypothesis import strategies as st
 from scenes import categories
 from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
-from systems.perception import mapping as M
+from systems.perception.detections import verified_detections
+from systems.perception.frontiers import extract_frontiers
+from systems.perception.mapper_config import FAULT_KINDS, FLOOR, OBST, MapperConfig, resolve_target_id
+from systems.perception.mapping import empty_mapper_state, integrate_frame
+from systems.perception.observation import FrameObservation, backproject_depth, fit_floor_plane, transform_points
+from systems.perception.occupancy import new_grid, occupancy_map, update_occupancy
+from systems.perception.voxel_map import empty_voxel_map, gaussians_from_voxels, integrate_points
 from systems.gaussians import (SOURCE_IMG, Gaussians, concat_gaussians, gaussians_problems, make_gaussians,
                                select_gaussians, validate_gaussians)
 from models.go2.params import CameraMount
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap, RgbdFrame
+from systems.voxels import voxel_keys
 
 W, H = 320, 240  # half the Go2 camera's resolution, with stride 2 = the default sampling density
 CAM = CameraMount()
@@ -57,7 +65,7 @@ def render(rc, X_WC, t):
 
 
 def config(**kw):
-    return M.MapperConfig(pixel_stride=2, grid_size_x=12.0, grid_size_y=12.0, **kw)
+    return MapperConfig(pixel_stride=2, grid_size_x=12.0, grid_size_y=12.0, **kw)
 
 
 def cells_in(occ: OccupancyMap, x0, x1, y0, y1):
@@ -77,7 +85,7 @@ def test_backprojection_of_a_known_box_face():
     K_small = np.array([[100.0, 0, 4.0], [0, 100.0, 3.0], [0, 0, 1]])
     depth = np.zeros((6, 8), np.float32)
     depth[1:4, 4:7] = 2.0
-    p_C, valid, rows, cols = M.backproject_depth(depth, K_small)
+    p_C, valid, rows, cols = backproject_depth(depth, K_small)
     assert valid.sum() == 9 and valid[1:4, 4:7].all()
     # Pixel (row 2, col 5): (u, v) = (5.5, 2.5) -> x = 2 * 1.5 / 100, y = 2 * -0.5 / 100, z = 2.
     np.testing.assert_allclose(p_C[2, 5], [0.03, -0.01, 2.0], atol=1e-6)
@@ -85,15 +93,15 @@ def test_backprojection_of_a_known_box_face():
     np.testing.assert_allclose(p_C[3, 6], [0.05, 0.01, 2.0], atol=1e-6)
     # World: level camera at (0, 0, 0.45) looking along +x: forward = x, right = -y, down = -z.
     X_WC = camera_pose(0.0, 0.0, 0.0)
-    p_W = M.transform_points(X_WC, p_C)
+    p_W = transform_points(X_WC, p_C)
     np.testing.assert_allclose(p_W[2, 5], [2.0, -0.03, 0.46], atol=1e-6)
     np.testing.assert_allclose(p_W[1, 4], [2.0, -0.01, 0.48], atol=1e-6)
     np.testing.assert_allclose(p_W[3, 6], [2.0, -0.05, 0.44], atol=1e-6)
     # Yawed 90 degrees: forward = +y, right = +x.
-    p_W90 = M.transform_points(camera_pose(1.0, 2.0, math.pi / 2), p_C)
+    p_W90 = transform_points(camera_pose(1.0, 2.0, math.pi / 2), p_C)
     np.testing.assert_allclose(p_W90[2, 5], [1.03, 4.0, 0.46], atol=1e-6)
     # Stride 2 keeps rows 0, 2, 4 and columns 0, 2, 4, 6 with the same geometry.
-    p2, v2, rows2, cols2 = M.backproject_depth(depth, K_small, stride=2)
+    p2, v2, rows2, cols2 = backproject_depth(depth, K_small, stride=2)
     assert list(rows2) == [0, 2, 4] and list(cols2) == [0, 2, 4, 6]
     np.testing.assert_allclose(p2[1, 3], [0.05, -0.01, 2.0], atol=1e-6)  # pixel (2, 6)
     assert v2.sum() == 2  # pixels (2, 4) and (2, 6)
@@ -104,7 +112,7 @@ def test_backprojection_of_a_known_box_face():
 def test_backprojection_reprojects_to_its_pixel(u, v, d):
     depth = np.zeros((H, W), np.float32)
     depth[v, u] = d
-    p_C, valid, _, _ = M.backproject_depth(depth, K)
+    p_C, valid, _, _ = backproject_depth(depth, K)
     p = p_C[v, u]
     uvw = K @ p
     np.testing.assert_allclose(uvw[:2] / uvw[2], [u + 0.5, v + 0.5], atol=1e-6)
@@ -117,10 +125,10 @@ def test_floor_fit_recovers_a_small_offset_and_ignores_a_pit():
     pit = np.column_stack([rng.uniform(1, 2, 500), rng.uniform(-0.5, 0.5, 500), np.full(500, -0.8)])
     pts = np.concatenate([floor, pit])
     cand = np.abs(pts[:, 2]) < 0.06
-    plane, ok = M.fit_floor_plane(pts, cand, (0.0, 0.0), M.MapperConfig())
+    plane, ok = fit_floor_plane(pts, cand, (0.0, 0.0), MapperConfig())
     assert ok
     assert plane[2] == pytest.approx(0.02, abs=1e-6) and abs(plane[0]) < 1e-6 and abs(plane[1]) < 1e-6
-    plane, ok = M.fit_floor_plane(pts + [0, 0, 0.2], cand, (0.0, 0.0), M.MapperConfig())
+    plane, ok = fit_floor_plane(pts + [0, 0, 0.2], cand, (0.0, 0.0), MapperConfig())
     assert not ok and plane[2] == 0.0  # too few candidates in the band -> z = 0
 
 
@@ -131,15 +139,15 @@ def test_floor_fit_recovers_a_small_offset_and_ignores_a_pit():
 def box_map():
     rc = scene("objects:\n  - {category: cabinet, center: [3.0, 3.0], size: [0.6, 0.6, 0.3]}")
     cfg = config(target_category="cabinet")
-    state = M.empty_mapper_state(cfg)
+    state = empty_mapper_state(cfg)
     for k, (x, y) in enumerate([(1.3, 3.0), (1.35, 3.05), (1.4, 2.95)]):
-        state = M.integrate_frame(state, render(rc, camera_pose(x, y, 0.0), 0.2 * k), cfg,
+        state = integrate_frame(state, render(rc, camera_pose(x, y, 0.0), 0.2 * k), cfg,
                                   target_id=categories.id_of("cabinet"))
     return state
 
 
 def test_box_footprint_is_occupied_and_the_floor_in_front_is_free(box_map):
-    occ = M.occupancy_map(box_map.grid)
+    occ = occupancy_map(box_map.grid)
     assert box_map.stats.frames_integrated == 3
     foot = cells_in(occ, 2.72, 3.28, 2.72, 3.28)  # footprint shrunk by half a cell
     assert foot.size > 100 and np.mean(foot == OCCUPIED) > 0.9
@@ -155,7 +163,7 @@ def test_box_footprint_is_occupied_and_the_floor_in_front_is_free(box_map):
 
 
 def test_box_gaussians_carry_the_box_label(box_map):
-    g = M.gaussians_from_voxels(box_map.voxels)
+    g = gaussians_from_voxels(box_map.voxels)
     validate_gaussians(g)
     on_box = (np.abs(g.means[:, 0] - 3.0) < 0.28) & (np.abs(g.means[:, 1] - 3.0) < 0.28) & (g.means[:, 2] > 0.1)
     assert on_box.sum() > 50
@@ -165,7 +173,7 @@ def test_box_gaussians_carry_the_box_label(box_map):
     assert np.all(g.source == 0) and np.all(g.traj_id == -1)
     assert np.all((g.confidences > 0) & (g.confidences <= 1)) and np.all(g.opacities > 0)
     # The box was seen in 3 frames: a verified detection at its top / front.
-    dets = M.verified_detections(box_map.detections)
+    dets = verified_detections(box_map.detections)
     assert len(dets) == 1 and dets[0].frames_seen == 3
     assert np.linalg.norm(dets[0].centroid[:2] - [2.9, 3.0]) < 0.3
 
@@ -174,10 +182,10 @@ def test_pit_becomes_negative():
     rc = scene("objects:\n  - {category: cabinet, center: [7.5, 5.5], size: [0.4, 0.4, 0.8]}\n"
                "hazards:\n  - {kind: pit, center: [2.6, 3.0], size: [0.8, 1.0]}")
     cfg = config()
-    state = M.empty_mapper_state(cfg)
+    state = empty_mapper_state(cfg)
     for k, x in enumerate([1.2, 1.3]):
-        state = M.integrate_frame(state, render(rc, camera_pose(x, 3.0, 0.0), 0.2 * k), cfg)
-    occ = M.occupancy_map(state.grid)
+        state = integrate_frame(state, render(rc, camera_pose(x, 3.0, 0.0), 0.2 * k), cfg)
+    occ = occupancy_map(state.grid)
     # The simulated pit has no walls: rays into it return from the floor slab's edge below the
     # floor plane, or nothing (the bottom is out of sight / range).
     pit = cells_in(occ, 2.25, 2.95, 2.55, 3.45)
@@ -212,8 +220,8 @@ def trench_frame(x_cam=0.5, x0=1.6, x1=2.4, bottom=-0.5):
 
 def test_returns_below_the_floor_mark_a_trench_negative():
     cfg = config(negative_from_invalid_rays=False)  # only returns from below the floor
-    state = M.integrate_frame(M.empty_mapper_state(cfg), trench_frame(), cfg)
-    occ = M.occupancy_map(state.grid)
+    state = integrate_frame(empty_mapper_state(cfg), trench_frame(), cfg)
+    occ = occupancy_map(state.grid)
     trench = cells_in(occ, 1.65, 2.35, -0.5, 0.5)
     assert trench.size > 200 and np.mean(trench == NEGATIVE) > 0.85
     assert np.mean(cells_in(occ, 1.65, 2.2, -0.5, 0.5) == NEGATIVE) > 0.97  # the far wall's shallow band aside
@@ -234,8 +242,8 @@ def test_no_return_rays_aimed_at_the_floor_mark_a_drop():
     frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
     for noreturn, expect_neg in [(False, False), (True, True)]:
         cfg = config(negative_from_invalid_rays=noreturn, negative_invalid_max_range=3.0)
-        state = M.integrate_frame(M.empty_mapper_state(cfg), frame, cfg)
-        occ = M.occupancy_map(state.grid)
+        state = integrate_frame(empty_mapper_state(cfg), frame, cfg)
+        occ = occupancy_map(state.grid)
         ahead = cells_in(occ, 1.7, 2.8, -0.1, 0.1)
         assert np.any(ahead == NEGATIVE) == expect_neg
         assert np.all(cells_in(occ, 0.6, 1.4, -0.1, 0.1) == FREE)
@@ -243,7 +251,7 @@ def test_no_return_rays_aimed_at_the_floor_mark_a_drop():
 
 def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
     cfg = config()
-    grid = M.new_grid((0.0, 0.0), cfg)
+    grid = new_grid((0.0, 0.0), cfg)
     hw = (5, 5)
 
     def obs(klass):  # one strided pixel 1 m ahead of a camera at the origin
@@ -251,7 +259,7 @@ def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
         cls[2, 2] = klass
         xy = np.zeros(hw + (2,))
         xy[2, 2] = [1.02, 0.02]
-        return M.FrameObservation(points=np.zeros((0, 3)), depth=np.zeros(0), colors=np.zeros((0, 3), np.float32),
+        return FrameObservation(points=np.zeros((0, 3)), depth=np.zeros(0), colors=np.zeros((0, 3), np.float32),
                                   labels=np.zeros(0, np.int32), label_conf=np.zeros(0, np.float32),
                                   height=np.zeros(0), klass=np.zeros(0, np.int8), footprint=np.zeros(0),
                                   p_WC=np.array([0.0, 0.0, 0.45]), camera_height=0.45, plane=(0, 0, 0, 0, 0),
@@ -259,10 +267,10 @@ def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
                                   column_dir=np.tile([1.0, 0.0], (5, 1)), max_range=5.0, pixel_pitch=0.01,
                                   noreturn_floor_xy=np.zeros((0, 2)))
 
-    row, col = M.occupancy_map(grid).world_to_cell([1.02, 0.02])
+    row, col = occupancy_map(grid).world_to_cell([1.02, 0.02])
     codes = []
-    for klass in [M._FLOOR] * 3 + [M._OBST] * 3 + [M._FLOOR] * 12:
-        grid, _ = M.update_occupancy(grid, obs(klass), cfg, 0.0)
+    for klass in [FLOOR] * 3 + [OBST] * 3 + [FLOOR] * 12:
+        grid, _ = update_occupancy(grid, obs(klass), cfg, 0.0)
         codes.append(int(grid.cells[row, col]))
     assert codes[:3] == [FREE] * 3
     assert codes[3] == OCCUPIED  # one obstacle frame flips a long-free cell (occupied wins)
@@ -275,7 +283,7 @@ def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
 
 def _obs(points, labels, conf=None, depth=1.0):
     n = len(points)
-    return M.FrameObservation(
+    return FrameObservation(
         points=np.asarray(points, float), depth=np.full(n, depth), colors=np.full((n, 3), 0.5, np.float32),
         labels=np.asarray(labels, np.int32), label_conf=np.ones(n, np.float32) if conf is None else np.asarray(conf, np.float32),
         height=np.zeros(n), klass=np.zeros(n, np.int8), footprint=np.full(n, 0.001), p_WC=np.zeros(3),
@@ -286,60 +294,60 @@ def _obs(points, labels, conf=None, depth=1.0):
 
 
 def test_label_voting_picks_the_weighted_majority():
-    cfg = M.MapperConfig()
-    vm = M.empty_voxel_map()
+    cfg = MapperConfig()
+    vm = empty_voxel_map()
     p = [[0.01, 0.01, 0.01]]
     sofa, chair, table, bed = (categories.id_of(n) for n in ("sofa", "chair", "table", "bed"))
-    vm = M.integrate_points(vm, _obs(p * 5, [sofa] * 5), 0.0, cfg)
-    vm = M.integrate_points(vm, _obs(p * 2, [chair] * 2), 0.2, cfg)
-    vm = M.integrate_points(vm, _obs(p * 2, [chair] * 2), 0.4, cfg)
+    vm = integrate_points(vm, _obs(p * 5, [sofa] * 5), 0.0, cfg)
+    vm = integrate_points(vm, _obs(p * 2, [chair] * 2), 0.2, cfg)
+    vm = integrate_points(vm, _obs(p * 2, [chair] * 2), 0.4, cfg)
     assert len(vm) == 1 and vm.labels[0] == sofa  # 5 : 4
-    vm = M.integrate_points(vm, _obs(p * 2, [chair] * 2), 0.6, cfg)
+    vm = integrate_points(vm, _obs(p * 2, [chair] * 2), 0.6, cfg)
     assert vm.labels[0] == chair  # 5 : 6
     # Confidence weighting: many low-confidence votes lose to fewer confident ones.
-    vm2 = M.integrate_points(M.empty_voxel_map(), _obs(p * 6, [table] * 3 + [bed] * 3, [1, 1, 1, .2, .2, .2]), 0, cfg)
-    vm2 = M.integrate_points(vm2, _obs(p * 4, [bed] * 4, [0.2] * 4), 0.2, cfg)
+    vm2 = integrate_points(empty_voxel_map(), _obs(p * 6, [table] * 3 + [bed] * 3, [1, 1, 1, .2, .2, .2]), 0, cfg)
+    vm2 = integrate_points(vm2, _obs(p * 4, [bed] * 4, [0.2] * 4), 0.2, cfg)
     assert vm2.labels[0] == table  # 3 * 1.0 vs 7 * 0.2
     # Mixed labels within one frame; unknown (0) votes count at unknown_vote_weight.
-    vm3 = M.integrate_points(M.empty_voxel_map(), _obs(p * 5, [0, 0, 0, sofa, sofa], [0, 0, 0, 1, 1]), 0, cfg)
+    vm3 = integrate_points(empty_voxel_map(), _obs(p * 5, [0, 0, 0, sofa, sofa], [0, 0, 0, 1, 1]), 0, cfg)
     assert vm3.labels[0] == sofa  # 3 * 0.3 < 2
     # Top-K: with K = 3 a fourth label pushes out the weakest.
-    vm4 = M.integrate_points(M.empty_voxel_map(), _obs(p * 9, [sofa] * 4 + [chair] * 3 + [table] * 2), 0, cfg)
-    vm4 = M.integrate_points(vm4, _obs(p * 1, [bed]), 0.2, cfg)
+    vm4 = integrate_points(empty_voxel_map(), _obs(p * 9, [sofa] * 4 + [chair] * 3 + [table] * 2), 0, cfg)
+    vm4 = integrate_points(vm4, _obs(p * 1, [bed]), 0.2, cfg)
     assert set(vm4.vote_labels[0]) == {sofa, chair, table}
     assert list(vm4.vote_weights[0]) == sorted(vm4.vote_weights[0], reverse=True)
     assert 0 < vm4.confidences[0] < 1
 
 
 def test_voxel_means_are_confidence_weighted_running_means():
-    cfg = M.MapperConfig(depth_weight_scale=1e9)  # equal weights
-    vm = M.integrate_points(M.empty_voxel_map(), _obs([[0.01, 0.01, 0.01], [0.03, 0.01, 0.01]], [1, 1]), 0, cfg)
-    vm = M.integrate_points(vm, _obs([[0.02, 0.04, 0.01]], [1]), 0.2, cfg)
+    cfg = MapperConfig(depth_weight_scale=1e9)  # equal weights
+    vm = integrate_points(empty_voxel_map(), _obs([[0.01, 0.01, 0.01], [0.03, 0.01, 0.01]], [1, 1]), 0, cfg)
+    vm = integrate_points(vm, _obs([[0.02, 0.04, 0.01]], [1]), 0.2, cfg)
     np.testing.assert_allclose(vm.means[0], [0.02, 0.02, 0.01], atol=1e-6)
     assert vm.weights[0] == pytest.approx(3.0)
     # A point in another voxel makes a second primitive.
-    vm = M.integrate_points(vm, _obs([[0.07, 0.01, 0.01]], [1]), 0.4, cfg)
+    vm = integrate_points(vm, _obs([[0.07, 0.01, 0.01]], [1]), 0.4, cfg)
     assert len(vm) == 2
-    np.testing.assert_array_equal(vm.lookup(M.voxel_keys(np.array([[0.01, 0.01, 0.01], [0.06, 0, 0], [1, 1, 1]]), 0.05)),
+    np.testing.assert_array_equal(vm.lookup(voxel_keys(np.array([[0.01, 0.01, 0.01], [0.06, 0, 0], [1, 1, 1]]), 0.05)),
                                   [0, 1, -1])
 
 
 def test_memory_bound_holds_after_many_frames():
     rng = np.random.default_rng(3)
-    cfg = M.MapperConfig(pixel_stride=1, max_primitives=3000, grid_size_x=20.0, grid_size_y=20.0)
+    cfg = MapperConfig(pixel_stride=1, max_primitives=3000, grid_size_x=20.0, grid_size_y=20.0)
     K_small = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
-    state = M.empty_mapper_state(cfg)
+    state = empty_mapper_state(cfg)
     for k in range(15):
         depth = rng.uniform(0.5, 4.5, (48, 64)).astype(np.float32)
         frame = RgbdFrame(depth=depth, K=K_small, X_WC=camera_pose(0.5 * k, 0.0, 0.3 * k), timestamp=0.2 * k)
-        state = M.integrate_frame(state, frame, cfg)
+        state = integrate_frame(state, frame, cfg)
         vm = state.voxels
         assert len(vm) <= cfg.max_primitives
         assert state.stats.n_primitives == len(vm)
         # Index integrity: the index is a permutation of the rows and finds every voxel again.
         rows = np.concatenate([vm.order, vm.recent_order])
         np.testing.assert_array_equal(np.sort(rows), np.arange(len(vm)))
-        found = vm.lookup(M.voxel_keys(vm.means.astype(np.float64), vm.voxel_size))
+        found = vm.lookup(voxel_keys(vm.means.astype(np.float64), vm.voxel_size))
         assert np.mean(found == np.arange(len(vm))) > 0.999
     assert state.stats.evicted_total > 0 and state.stats.frames_integrated == 15
 
@@ -359,7 +367,7 @@ def test_frontier_grouping_on_a_hand_made_grid():
         [F, F, F, F, F, F, F, F],
     ], np.uint8)
     occ = OccupancyMap(origin=(10.0, 20.0), resolution=0.5, cells=cells, explored=cells != U)
-    fr = M.extract_frontiers(occ, min_cells=2)
+    fr = extract_frontiers(occ, min_cells=2)
     # Group A: the room's top row + left column (5 cells, 8-connected); group B: the bottom
     # band's row next to the unknown (cols 5..7 of row 5, 3 cells); the lone FREE cell (2, 6) is
     # a 1-cell group, dropped by min_cells. Grid edges are not unknown.
@@ -370,9 +378,9 @@ def test_frontier_grouping_on_a_hand_made_grid():
     assert {tuple(c) for c in b.cells} == {(5, 5), (5, 6), (5, 7)}
     np.testing.assert_allclose(b.centroid_xy, [10.0 + 0.5 * 6.5, 20.0 + 0.5 * 5.5])
     assert tuple(b.anchor_xy) == tuple(occ.cell_to_world(5, 6))
-    assert len(M.extract_frontiers(occ, min_cells=1)) == 3
+    assert len(extract_frontiers(occ, min_cells=1)) == 3
     # Restricting to a bbox gives the same groups inside it.
-    assert [f.size for f in M.extract_frontiers(occ, 2, bbox=(0, 3, 0, 4))] == [5]
+    assert [f.size for f in extract_frontiers(occ, 2, bbox=(0, 3, 0, 4))] == [5]
 
 
 # --------------------------------------------------------------------------------------------
@@ -389,25 +397,25 @@ def _wall_frame(t, x_cam=0.0, patch=(slice(10, 20), slice(20, 30)), label=7):
 
 
 def test_detections_need_two_frames():
-    cfg = M.MapperConfig(pixel_stride=1, target_category="cat")
-    tid = M.resolve_target_id(cfg.target_category)
-    state = M.integrate_frame(M.empty_mapper_state(cfg), _wall_frame(0.0), cfg, target_id=tid)
+    cfg = MapperConfig(pixel_stride=1, target_category="cat")
+    tid = resolve_target_id(cfg.target_category)
+    state = integrate_frame(empty_mapper_state(cfg), _wall_frame(0.0), cfg, target_id=tid)
     assert len(state.detections) == 1 and not state.detections[0].verified
-    assert M.verified_detections(state.detections) == []
+    assert verified_detections(state.detections) == []
     # The same frame again (same timestamp) is not new: still one frame.
-    state = M.integrate_frame(state, _wall_frame(0.0), cfg, target_id=tid)
+    state = integrate_frame(state, _wall_frame(0.0), cfg, target_id=tid)
     assert state.detections[0].frames_seen == 1 and not state.detections[0].verified
     # A second frame from a slightly different pose: verified, one track.
-    state = M.integrate_frame(state, _wall_frame(0.2, x_cam=0.05), cfg, target_id=tid)
+    state = integrate_frame(state, _wall_frame(0.2, x_cam=0.05), cfg, target_id=tid)
     (det,) = state.detections
     assert det.verified and det.frames_seen == 2 and det.category_id == categories.id_of("cat")
     assert len(det.points) > 10 and np.all(np.abs(det.points[:, 0] - 2.0) < 0.1)
     np.testing.assert_allclose(det.centroid, det.points.mean(0))
     # A blob elsewhere in one frame only is a separate, unverified track.
-    state = M.integrate_frame(state, _wall_frame(0.4, patch=(slice(30, 40), slice(50, 60))), cfg, target_id=tid)
+    state = integrate_frame(state, _wall_frame(0.4, patch=(slice(30, 40), slice(50, 60))), cfg, target_id=tid)
     assert len(state.detections) == 2 and [d.verified for d in state.detections] == [True, False]
     # No target configured: no detections.
-    state = M.integrate_frame(M.empty_mapper_state(cfg), _wall_frame(0.0), cfg, target_id=0)
+    state = integrate_frame(empty_mapper_state(cfg), _wall_frame(0.0), cfg, target_id=0)
     assert state.detections == ()
 
 
@@ -415,16 +423,16 @@ def test_detections_need_two_frames():
 # Bad input.
 
 def test_bad_frames_are_counted_not_raised():
-    cfg = M.MapperConfig(pixel_stride=1)
+    cfg = MapperConfig(pixel_stride=1)
     good = _wall_frame(0.0)
-    state = M.integrate_frame(M.empty_mapper_state(cfg), good, cfg)
+    state = integrate_frame(empty_mapper_state(cfg), good, cfg)
     n0 = len(state.voxels)
     t = [0.0]
 
     def feed(**changes):
         nonlocal state
         t[0] += 0.2
-        state = M.integrate_frame(state, dataclasses.replace(good, timestamp=t[0], **changes), cfg)
+        state = integrate_frame(state, dataclasses.replace(good, timestamp=t[0], **changes), cfg)
         return state.stats.faults
 
     nan_depth = good.depth.copy()
@@ -453,9 +461,9 @@ def test_bad_frames_are_counted_not_raised():
     assert feed(X_WC=jumped)["pose_jump"] == 1
     assert state.stats.frames_integrated == ints + 1  # a jump is accepted, only counted
     # Older than the last frame: skipped and counted; NaN timestamp: counted.
-    state = M.integrate_frame(state, dataclasses.replace(good, timestamp=0.1), cfg)
+    state = integrate_frame(state, dataclasses.replace(good, timestamp=0.1), cfg)
     assert state.stats.faults["stale_timestamp"] == 1
-    state = M.integrate_frame(state, dataclasses.replace(good, timestamp=float("nan")), cfg)
+    state = integrate_frame(state, dataclasses.replace(good, timestamp=float("nan")), cfg)
     assert state.stats.faults["bad_timestamp"] == 1
     # A segmenter that raises degrades to unknown labels.
 
@@ -467,27 +475,27 @@ def test_bad_frames_are_counted_not_raised():
             return {}
 
     t[0] += 0.2
-    state = M.integrate_frame(state, dataclasses.replace(good, timestamp=t[0]), cfg, segmenter=Broken())
+    state = integrate_frame(state, dataclasses.replace(good, timestamp=t[0]), cfg, segmenter=Broken())
     assert state.stats.faults["segmenter_error"] == 1
-    assert set(state.stats.faults) == set(M.FAULT_KINDS)
+    assert set(state.stats.faults) == set(FAULT_KINDS)
     assert state.stats.faults["integration_error"] == 0
     assert state.stats.frames_skipped == 8
     assert len(state.voxels) >= n0
-    validate_gaussians(M.gaussians_from_voxels(state.voxels))
+    validate_gaussians(gaussians_from_voxels(state.voxels))
 
 
 def test_states_are_immutable_values():
-    cfg = M.MapperConfig(pixel_stride=1)
-    s0 = M.integrate_frame(M.empty_mapper_state(cfg), _wall_frame(0.0), cfg)
+    cfg = MapperConfig(pixel_stride=1)
+    s0 = integrate_frame(empty_mapper_state(cfg), _wall_frame(0.0), cfg)
     means0 = s0.voxels.means.copy()
-    s1 = M.integrate_frame(s0, _wall_frame(0.2, x_cam=0.3), cfg)
+    s1 = integrate_frame(s0, _wall_frame(0.2, x_cam=0.3), cfg)
     np.testing.assert_array_equal(s0.voxels.means, means0)  # the old state is untouched
     assert s1.stats.frames_integrated == 2 and s0.stats.frames_integrated == 1
     with pytest.raises(ValueError):
         s1.voxels.means[0, 0] = 1.0  # read-only
     c = copy.deepcopy(s1)
     assert c.voxels is s1.voxels and c.stats is not s1.stats  # cheap: immutable parts shared
-    assert M.integrate_frame(s1, _wall_frame(0.2), cfg) is s1  # not a new timestamp: no change
+    assert integrate_frame(s1, _wall_frame(0.2), cfg) is s1  # not a new timestamp: no change
 
 
 # --------------------------------------------------------------------------------------------
@@ -539,7 +547,7 @@ def test_mapper_system_in_a_diagram():
             k = int(math.floor(context.get_time() / 0.2 + 1e-9))
             output.set_value(_wall_frame(0.2 * k, x_cam=0.02 * k))
 
-    cfg = M.MapperConfig(pixel_stride=2, target_category="cat", grid_size_x=10.0, grid_size_y=10.0)
+    cfg = MapperConfig(pixel_stride=2, target_category="cat", grid_size_x=10.0, grid_size_y=10.0)
     builder = DiagramBuilder()
     src = builder.AddSystem(FrameSource())
     dut = AddMapper(builder, cfg, rgbd_port=src.get_output_port(0))

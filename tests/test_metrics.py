@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from evaluation.metrics import (GroundTruth, distance_to_footprint, episode_metrics, geodesic_field,
-                                path_length, spl)
+from evaluation.metrics import episode_metrics, path_length, spl
+from scenes.ground_truth import GroundTruth, distance_to_footprint, geodesic_field
 from scenes import categories
 from scenes.grid import build_nav_grid
 from scenes.scenario import parse_scenario

@@ -19,10 +19,10 @@ from scenes.mesh import SceneRaycaster, scenario_mesh
 from scenes.scenario import parse_scenario
 from models.go2.params import CameraMount
 from systems.imagination.occluder_sampler import (SamplerParams, SamplerResult, back_project, blocked_positions,
-                                      convex_boundary, etas, lateral_arc, lateral_poses,
-                                      lateral_targets, look_at_poses, orbit_geometry, rank_candidates,
-                                      sample_from_points, sample_trajectories, u_heights, u_poses,
-                                      visible_vertices, wrap_angle)
+                                                  convex_boundary, etas, lateral_arc, lateral_poses,
+                                                  lateral_targets, look_at_poses, orbit_geometry, rank_candidates,
+                                                  sample_from_points, sample_trajectories, u_heights, u_poses,
+                                                  visible_vertices, wrap_angle)
 from systems.imagination.occluder_sampler_system import AddOccluderSampler, OccluderSampler
 from systems.types import FREE, OCCUPIED, OccupancyMap, RgbdFrame
 

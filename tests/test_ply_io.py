@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from systems.imagination.world_models.ply_io import (C0, PlyFormatError, SplatCloud, read_ply, to_ply_bytes,
-                                         write_ply)
+                                                     write_ply)
 
 F32 = np.float32
 STRUCT = {"char": "b", "uchar": "B", "short": "h", "ushort": "H", "int": "i", "uint": "I",

@@ -23,7 +23,7 @@ from systems.imagination.world_models import flashworld_format as fw  # noqa: E4
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModel, WorldModelError  # noqa: E402
 from systems.imagination.world_models.ply_io import C0, SplatCloud  # noqa: E402
 from systems.imagination.world_models.remote import (RemoteConfig, RemoteWorldModel, ServerThread,  # noqa: E402
-                                         ServiceConfig, create_app, load_test)
+                                                     ServiceConfig, create_app, load_test)
 
 F = np.diag([1.0, -1.0, -1.0])
 

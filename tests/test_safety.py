@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 
 from models.go2.params import Go2Limits, load_go2_params
 from systems.control.safety import (COMMAND_TIMEOUT, NONFINITE_COMMAND, SENSOR_TIMEOUT, SafetyConfig, SafetyFilter,
-                            SafetyStatus, WallClockWatchdog, clamp_command, safety_update, watchdog_reason)
+                                    SafetyStatus, WallClockWatchdog, clamp_command, safety_update, watchdog_reason)
 from systems.types import RgbdFrame
 
 LIMITS = load_go2_params().limits

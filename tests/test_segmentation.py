@@ -5,9 +5,11 @@ import pytest
 from pydrake.common.yaml import yaml_load_typed
 
 from scenes import categories
-from systems.perception import mapping as M
+from systems.perception.mapper_config import MapperConfig
+from systems.perception.mapping import empty_mapper_state, integrate_frame
 from systems.perception.segmentation import (GroundTruthSegmenter, NoisySegmenter, NoisySegmenterConfig, Segmenter,
-                                  SegmentationResult, make_segmenter)
+                                             SegmentationResult, make_segmenter)
+from systems.perception.voxel_map import gaussians_from_voxels
 from systems.types import RgbdFrame
 
 CHAIR, SOFA, CAT = (categories.id_of(n) for n in ("chair", "sofa", "cat"))
@@ -140,10 +142,10 @@ def test_config_loads_from_yaml_and_rejects_typos():
     assert cfg.miss_prob_far == 0.3 and cfg.spurious_categories == ["cat"] and cfg.confusions["chair"] == ["sofa"]
     with pytest.raises(RuntimeError):
         yaml_load_typed(schema=NoisySegmenterConfig, data="{miss_prob_farr: 0.3}")
-    mcfg = yaml_load_typed(schema=M.MapperConfig, data="{pixel_stride: 3, grid_center: [1.0, 2.0], target_category: cat}")
+    mcfg = yaml_load_typed(schema=MapperConfig, data="{pixel_stride: 3, grid_center: [1.0, 2.0], target_category: cat}")
     assert mcfg.pixel_stride == 3 and mcfg.grid_center == [1.0, 2.0]
     with pytest.raises(RuntimeError):
-        yaml_load_typed(schema=M.MapperConfig, data="{pixel_strid: 3}")
+        yaml_load_typed(schema=MapperConfig, data="{pixel_strid: 3}")
 
 
 def test_mapper_with_the_noisy_segmenter_still_maps_the_floor():
@@ -159,8 +161,8 @@ def test_mapper_with_the_noisy_segmenter_still_maps_the_floor():
     depth = np.tile((0.45 / (s * (1 + dy)))[:, None], (1, 320)).astype(np.float32)
     frame = RgbdFrame(depth=depth, labels=np.full((240, 320), categories.FLOOR, np.int32), K=K, X_WC=X_WC,
                       timestamp=0.0)
-    cfg = M.MapperConfig(pixel_stride=4, grid_size_x=10.0, grid_size_y=10.0)
-    state = M.integrate_frame(M.empty_mapper_state(cfg), frame, cfg, segmenter=NoisySegmenter(seed=0))
-    g = M.gaussians_from_voxels(state.voxels)
+    cfg = MapperConfig(pixel_stride=4, grid_size_x=10.0, grid_size_y=10.0)
+    state = integrate_frame(empty_mapper_state(cfg), frame, cfg, segmenter=NoisySegmenter(seed=0))
+    g = gaussians_from_voxels(state.voxels)
     assert len(g) > 100 and np.mean(g.labels == categories.FLOOR) > 0.99 and np.all(np.abs(g.means[:, 2]) < 0.02)
     assert state.stats.floor_fit_fallbacks == 0 and sum(state.stats.faults.values()) == 0

@@ -7,9 +7,9 @@ import pytest
 
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 from systems.decision.value_map import (Candidates, ValueMapParams, bin_landmarks, make_candidates, normalize,
-                               observation_value_map, reachable_mask, thin_history, traversable_mask)
+                                        observation_value_map, reachable_mask, thin_history, traversable_mask)
 from systems.decision.waypoint_selector import (SelectorParams, SelectorState, fuse_affordance, select_waypoint,
-                                       waypoint_change_rate)
+                                                waypoint_change_rate)
 
 
 def _room(free_box=(0, 0, 6, 6), wall_x=None, res=0.1):

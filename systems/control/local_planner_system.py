@@ -13,12 +13,11 @@ import math
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import (BasicVector, Context, DiagramBuilder, LeafSystem, OutputPort,
-                                       State)
+from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, LeafSystem, OutputPort, State
 
 from models.go2.params import Go2Params, load_go2_params
-from systems.control.local_planner import (LocalPlannerConfig, NavigationGoal, PlannerMemory, PlannerStatus,
-                                   local_planner_update)
+from systems.control.local_planner import PlannerMemory, PlannerStatus, local_planner_update
+from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.types import OccupancyMap
 
 

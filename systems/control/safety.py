@@ -14,7 +14,7 @@ Three guards, each a pure function so tests hit them without a Simulator:
   ONSET, so a 3 s outage is one fault, and ``stop_ticks`` counts the ticks spent stopped).
 
 What it does not duplicate: collision checking. Only locally collision-checked motion
-executes because the LocalPlanner's safety filter (systems/control/local_planner.py, counted in
+executes because the LocalPlanner's safety filter (systems/control/tracking.py, counted in
 ``PlannerStatus.safety_stops``) already zeroes any command whose swept disc meets an occupied
 or unknown cell; this layer sits after it and only guards limits and freshness.
 

@@ -31,9 +31,9 @@ import dataclasses
 import numpy as np
 
 from scenes import categories
+from systems.decision.value_map import normalize, pairwise_sq_dist
 from systems.nputil import column_max, column_min
 from systems.types import UNKNOWN, OccupancyMap
-from systems.decision.value_map import normalize, pairwise_sq_dist
 
 SOURCE_OBS = 0
 SOURCE_IMG = 1

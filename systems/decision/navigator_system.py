@@ -20,16 +20,15 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from scenes import categories
+from systems.control.planner_config import NavigationGoal
 from systems.decision.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
-from systems.gaussians import Gaussians
 from systems.decision.language_prior import LanguagePrior
-from systems.control.local_planner import NavigationGoal
-from systems.types import OccupancyMap
-from systems.decision.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks, imagined_candidates,
-                               with_imagined,
-                               make_candidates, observation_value_map, reachable_mask, thin_history,
-                               traversable_mask)
+from systems.decision.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks,
+                                        imagined_candidates, make_candidates, observation_value_map, reachable_mask,
+                                        thin_history, traversable_mask, with_imagined)
 from systems.decision.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
+from systems.gaussians import Gaussians
+from systems.types import ImaginedFuture, OccupancyMap
 
 POLICIES = ("value_map", "frontier", "random")
 
@@ -73,7 +72,7 @@ def landmark_relevance_by_label(prior: LanguagePrior, target_id: int, instructio
 
 def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontiers: list, g_obs: Gaussians | None,
                       history_xy: np.ndarray, rel_by_label: np.ndarray, params: ValueMapParams,
-                      direction_hint: np.ndarray | None = None, imagined: "ImaginedFuture | None" = None,
+                      direction_hint: np.ndarray | None = None, imagined: ImaginedFuture | None = None,
                       now: float = 0.0) -> ValueMapOutput:
     """m̄ over P_t. With a valid, recent ``imagined`` future (FAVM variants), P_t also holds the
     imagined navigable lattice points (value_map.imagined_candidates)."""
@@ -165,21 +164,6 @@ class ObservationValueMapSystem(LeafSystem):
 
 # ---------------------------------------------------------------------------------------------
 # FAVM.
-
-@dataclasses.dataclass(kw_only=True)
-class ImaginedFuture:
-    """The latest valid fused future published by the imagination stage."""
-
-    gaussians: Gaussians = dataclasses.field(default_factory=Gaussians)  # G_img in W (source = img)
-    created_time: float = -1.0  # s, sim time the result became available; < 0 = none yet
-    trajectories: list = dataclasses.field(default_factory=list)  # CameraTrajectory it came from
-    is_oracle: bool = False
-    backend: str = "none"
-
-    @property
-    def valid(self) -> bool:
-        return self.created_time >= 0 and len(self.gaussians) > 0
-
 
 @dataclasses.dataclass(kw_only=True)
 class FavmOutput:

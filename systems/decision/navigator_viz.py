@@ -73,8 +73,10 @@ class NavigatorVisualizer(LeafSystem):
         self._cfg = config
         self._occ = self.DeclareAbstractInputPort("occupancy", AbstractValue.Make(OccupancyMap()))
         self._frontiers = self.DeclareAbstractInputPort("frontiers", AbstractValue.Make([]))
-        from systems.control.local_planner import NavigationGoal, PlannerStatus
-        from systems.decision.navigator_system import FavmOutput, ImaginedFuture, ValueMapOutput
+        from systems.control.local_planner import PlannerStatus
+        from systems.control.planner_config import NavigationGoal
+        from systems.decision.navigator_system import FavmOutput, ValueMapOutput
+        from systems.types import ImaginedFuture
         self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
         self._goal = self.DeclareAbstractInputPort("goal", AbstractValue.Make(NavigationGoal()))
         self._planner = self.DeclareAbstractInputPort("planner_status", AbstractValue.Make(PlannerStatus()))

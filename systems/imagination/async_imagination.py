@@ -34,10 +34,10 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from systems.gaussians import SOURCE_IMG, Gaussians, select_gaussians
-from systems.imagination.pipeline import ImaginationConfig, imagine_futures
-from systems.decision.navigator_system import ImaginedFuture
+from systems.imagination.config import ImaginationConfig
 from systems.imagination.occluder_sampler import CameraTrajectory, SamplerResult, look_at_poses
-from systems.types import UNKNOWN, OccupancyMap, RgbdFrame
+from systems.imagination.pipeline import imagine_futures
+from systems.types import UNKNOWN, ImaginedFuture, OccupancyMap, RgbdFrame
 
 MODES = ("sim_time", "threaded")
 LATENCY_MODELS = ("measured", "fixed")

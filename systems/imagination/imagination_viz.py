@@ -11,7 +11,8 @@ import numpy as np
 
 from scenes import categories
 from systems.gaussians import SOURCE_OBS, Gaussians, select_gaussians
-from systems.imagination.pipeline import ImaginationResult, render_gaussians, scaled_intrinsics
+from systems.imagination.pipeline import ImaginationResult
+from systems.imagination.rendering import render_gaussians, scaled_intrinsics
 from systems.types import RgbdFrame
 
 # Trajectory colours (RGB in [0, 1]) used everywhere: L blue, R red, U green.
@@ -38,8 +39,8 @@ def render_start_frame(scenario, *, caster=None, camera=None, width: int | None 
 
     Returns (RgbdFrame with ground-truth labels, X_WB, caster).
     """
-    from scenes.mesh import SceneRaycaster, scenario_mesh
     from models.go2.params import load_go2_params
+    from scenes.mesh import SceneRaycaster, scenario_mesh
 
     cam = load_go2_params().camera if camera is None else camera
     w = cam.width if width is None else int(width)

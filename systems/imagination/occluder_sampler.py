@@ -946,9 +946,9 @@ def bench_sampler(repeats: int = 30, strides=(1, 2, 4)) -> list[dict]:
 
     Rows {name, median_s, p90_s, notes}; run on one core (callers set OMP/BLAS threads).
     """
+    from models.go2.params import CameraMount
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import parse_scenario
-    from models.go2.params import CameraMount
     from systems.types import FREE
 
     sc = parse_scenario(_BENCH_SCENE)

@@ -6,9 +6,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import DiagramBuilder, EventStatus, LeafSystem, OutputPort
 
 from systems.gaussians import Gaussians
-from systems.perception.mapping import (MapperConfig, MapperState, MapStats, empty_mapper_state, extract_frontiers,
-                             gaussians_from_voxels, integrate_frame, occupancy_map, resolve_target_id)
+from systems.perception.frontiers import extract_frontiers
+from systems.perception.mapper_config import MapperConfig, resolve_target_id
+from systems.perception.mapping import MapperState, MapStats, empty_mapper_state, integrate_frame
+from systems.perception.occupancy import occupancy_map
 from systems.perception.segmentation import GroundTruthSegmenter, Segmenter
+from systems.perception.voxel_map import gaussians_from_voxels
 from systems.types import OccupancyMap, RgbdFrame
 
 
@@ -20,8 +23,8 @@ class Mapper(LeafSystem):
     Output ports (all depend on the state only, never directly on the input):
       gaussians_obs (systems.gaussians.Gaussians): observed primitives (read-only arrays).
       occupancy (OccupancyMap): UNKNOWN / FREE / OCCUPIED / NEGATIVE cells + explored mask.
-      frontiers (list[systems.perception.mapping.Frontier]): FREE-UNKNOWN boundary groups, largest first.
-      detections (list[systems.perception.mapping.Detection]): target tracks (``verified`` after 2 frames).
+      frontiers (list[systems.perception.frontiers.Frontier]): FREE-UNKNOWN boundary groups, largest first.
+      detections (list[systems.perception.detections.Detection]): target tracks (``verified`` after 2 frames).
       map_stats (systems.perception.mapping.MapStats): frame counters and fault counters by kind.
 
     State: one abstract MapperState, updated by a periodic unrestricted update every

@@ -35,24 +35,15 @@ import dataclasses
 import cv2
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.geometry import (
-    ClippingRange,
-    ColorRenderCamera,
-    DepthRange,
-    DepthRenderCamera,
-    LightParameter,
-    MakeRenderEngineVtk,
-    RenderCameraCore,
-    RenderEngineVtkParams,
-    SceneGraph,
-)
+from pydrake.geometry import (ClippingRange, ColorRenderCamera, DepthRange, DepthRenderCamera, LightParameter,
+                              MakeRenderEngineVtk, RenderCameraCore, RenderEngineVtkParams, SceneGraph)
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.framework import Context, DiagramBuilder, LeafSystem, State
 from pydrake.systems.sensors import CameraInfo, Image, PixelType, RgbdSensor
 
-from scenes import categories
 from models.go2.params import Go2Params
+from scenes import categories
 from systems.types import RgbdFrame
 
 RESERVED_LABEL_MIN = 32764  # Drake's kDontCare, kDoNotRender, kEmpty, kUnspecified are >= this

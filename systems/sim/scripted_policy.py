@@ -1,6 +1,6 @@
 """A GROUND-TRUTH DEMO policy for the simulated station (not the navigator).
 
-:class:`ScriptedPolicy` reads the true scene (evaluation.metrics.GroundTruth's geodesic field to
+:class:`ScriptedPolicy` reads the true scene (scenes.ground_truth.GroundTruth's geodesic field to
 the target's success region) and drives the base along the steepest descent of that field,
 then issues STOP once the base centre is inside the success region. It exists for demos,
 Meshcat recordings and simulation benchmarks (scripts/simulate.py, scripts/bench_sim.py); it
@@ -15,7 +15,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, Context, LeafSystem
 
-from evaluation.metrics import GroundTruth, distance_to_target, geodesic_field
+from scenes.ground_truth import GroundTruth, distance_to_target, geodesic_field
 
 
 @dataclasses.dataclass(kw_only=True)

@@ -67,8 +67,8 @@ import scipy.ndimage
 
 from scenes import categories
 from systems.gaussians import SOURCE_IMG, make_gaussians
-from systems.nputil import column_max, column_min
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
+from systems.nputil import column_max, column_min
 
 WHAT = "layout: geometric layout prior (floor/wall planes, extruded occluder), not a generative model"
 
@@ -87,7 +87,7 @@ KIND_NAMES = ("reprojected", "floor", "wall", "occluder_back", "hypothesis")
 # Typical real-world footprint length, width and height (m) of goal categories, used only to
 # size object hypotheses: common furniture dimensions (a dining chair ~0.45 x 0.50 x 0.85 m, a
 # double bed ~1.9 x 1.4 m, a domestic cat ~0.46 m long and ~0.25 m tall, ...). Deliberately NOT
-# taken from scenes/generator.py: the navigator must not learn the generator's rules.
+# taken from scenes/generator/: the navigator must not learn the generator's rules.
 TYPICAL_SIZE = {
     "chair": (0.45, 0.50, 0.85), "bed": (1.90, 1.40, 0.50), "plant": (0.40, 0.40, 0.80),
     "toilet": (0.70, 0.38, 0.75), "tv_monitor": (0.90, 0.25, 0.60), "sofa": (2.00, 0.90, 0.85),
@@ -1059,12 +1059,12 @@ def demo_requests(scenario: str = "cat_behind_sofa", width: int = 640, height: i
     from pathlib import Path
 
     import scenes
+    from models.go2.params import load_go2_params
     from scenes.mesh import SceneRaycaster, scenario_mesh
     from scenes.scenario import load_scenario
-    from models.go2.params import load_go2_params
     from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
-    from systems.types import RgbdFrame
     from systems.imagination.world_models.base import X_WhatC_from_world
+    from systems.types import RgbdFrame
 
     sc = load_scenario(Path(scenes.__file__).with_name("builtin") / f"{scenario}.yaml")
     cam = load_go2_params().camera

@@ -42,8 +42,9 @@ import numpy as np
 from scenes import categories
 from scenes.mesh import LabelledMesh, SceneRaycaster, scenario_mesh
 from systems.gaussians import SOURCE_IMG, Gaussians, concat_gaussians, select_gaussians
-from systems.imagination.pipeline import scaled_intrinsics, voxel_merge
+from systems.imagination.rendering import scaled_intrinsics
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
+from systems.voxels import voxel_merge
 
 
 @dataclasses.dataclass(kw_only=True)

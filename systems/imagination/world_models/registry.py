@@ -80,7 +80,8 @@ def make_world_model(name: str, config=None, scenario=None):
     if scenario is None:
         raise ValueError(f"world model {key!r} is a simulation-only oracle: it needs the scenario "
                          "(the true scene it renders)")
-    from systems.imagination.world_models.oracle import NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig, OracleWorldModel
+    from systems.imagination.world_models.oracle import (NoisyOracleConfig, NoisyOracleWorldModel, OracleConfig,
+                                                         OracleWorldModel)
     if key == "oracle":
         if config is not None and not isinstance(config, OracleConfig):
             raise ValueError(f"oracle config must be an OracleConfig, got {type(config).__name__}")

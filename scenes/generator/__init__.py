@@ -1,0 +1,65 @@
+"""Procedural scene generator: deterministic by (family, seed), writes scenario files.
+
+Families (:data:`FAMILIES`):
+
+- ``apartment``: 2-5 typed rooms from a BSP split of a rectangle (6-14 m per side), closed outer
+  walls, one door (a >= 1.0 m clear gap) in every split wall, furniture of plausible sizes chosen
+  by room type, placed with its back to a wall or in the open, no overlaps, doorways clear; one
+  goal category is the target; the start pose is on the ground-truth grid, navigable and looks
+  into open space.
+- ``occlusion``: 1-3 rooms furnished the same way, plus an occluder set-up hiding the single
+  target instance from the start camera (behind a free-standing sofa, divider, shelf, cabinet or
+  desk, sometimes with a plant beside it; in the gap behind a sofa pulled from the wall; in a
+  corner nook closed by a divider; next to a cabinet / shelf / desk seen along the wall): at most :data:`HIDDEN_MAX_FRACTION` of the target's surface samples are visible
+  (ray cast with :class:`scenes.mesh.SceneRaycaster` from the Go2 head camera), while with the
+  furniture removed at least :data:`EXPOSED_MIN_FRACTION` would be visible (so "hidden" means
+  occluded by furniture, not out of view or behind a wall). The target is 2-6 m geodesic away.
+- ``unknown_risk``: an occlusion scene plus a hazard (pit or clutter) that is hidden from the
+  start camera behind furniture and lies within 1.5 m of every hazard-free shortest path.
+
+Every scene is solvable on the ground-truth grid. Rejection sampling uses one
+``numpy.random.Generator`` seeded from ``[family_index, seed]``; retries draw from the same
+stream, so a (family, seed) pair always yields the same scenario.
+
+All placement rules live in this package and nowhere else: the navigator must never import it
+(evaluation scripts call :func:`generate` and read the resulting scenario files only).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenes.generator.apartment import gen_apartment
+from scenes.generator.constants import MAX_ATTEMPTS
+from scenes.generator.occlusion import gen_occlusion
+from scenes.scenario import Scenario, dump_scenario, parse_scenario
+
+FAMILIES = ("apartment", "occlusion", "unknown_risk")
+
+
+class GenerationError(RuntimeError):
+    """No scene satisfying the family's constraints was found within MAX_ATTEMPTS."""
+
+
+def generate(family: str, seed: int) -> Scenario:
+    """The scenario of a family for a seed (deterministic: same inputs, same scenario)."""
+    if family not in FAMILIES:
+        raise ValueError(f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
+    seed = int(seed)
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0 (got {seed})")
+    rng = np.random.default_rng([FAMILIES.index(family), seed])
+    name = f"{family}_{seed:04d}"
+    for _ in range(MAX_ATTEMPTS):
+        if family == "apartment":
+            sc = gen_apartment(rng, name)
+        else:
+            sc = gen_occlusion(rng, name, with_hazard=family == "unknown_risk")
+        if sc is None:
+            continue
+        text = dump_scenario(sc)
+        out = parse_scenario(text)  # validates; equal to sc by construction
+        if out != sc:
+            raise AssertionError(f"{name}: scenario does not round-trip")
+        return out
+    raise GenerationError(f"{name}: no valid scene in {MAX_ATTEMPTS} attempts")

@@ -1,0 +1,142 @@
+"""Local planner look-ahead (``select_lookahead``): the point on the path handed to the tracker,
+kept in known free space and clear of hazards (step 3 of ``systems.control.local_planner``'s tick).
+"""
+
+
+import dataclasses
+import math
+
+import numpy as np
+
+from models.go2.params import Go2Params
+from systems.control.grid_search import MapView, clearance_margins, hazard_distance, hazard_squares, segment_samples
+from systems.control.planner_config import LocalPlannerConfig
+
+
+@dataclasses.dataclass(kw_only=True)
+class LookAhead:
+    """Result of ``select_lookahead``."""
+
+    point: np.ndarray | None = None  # world xy handed to the tracker; None: no admissible point
+    final: bool = False  # the point is the end of the path (the planned goal)
+    truncated: str = ""  # "" | "unknown" | "obstacle": why the point stops short
+    heading: float | None = None  # desired world yaw; None: hold the current heading
+    deviation: float = 0.0  # m, distance from the robot to the path
+
+
+def _known(view: MapView, pts: np.ndarray, robot_xy: np.ndarray, free_radius: float) -> np.ndarray:
+    """Known-free samples: a FREE cell, or within ``free_radius`` of the robot (the body stands
+    there; OCCUPIED/NEGATIVE cells are excluded by the clearance test anyway)."""
+    return _free(view, pts) | (np.linalg.norm(pts - robot_xy, axis=1) <= free_radius)
+
+
+def _free(view: MapView, pts: np.ndarray) -> np.ndarray:
+    rr, cc = view.cell_of(pts)
+    inb = view.in_bounds(rr, cc)
+    return view.free[np.clip(rr, 0, view.shape[0] - 1), np.clip(cc, 0, view.shape[1] - 1)] & inb
+
+
+def path_arclength(path: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+
+
+def _point_at(path: np.ndarray, s_cum: np.ndarray, s: np.ndarray) -> np.ndarray:
+    s = np.clip(s, 0.0, s_cum[-1])
+    k = np.clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(path) - 2)
+    seg = np.maximum(s_cum[k + 1] - s_cum[k], 1e-12)
+    t = ((s - s_cum[k]) / seg)[:, None]
+    return path[k] + t * (path[k + 1] - path[k])
+
+
+def _tangent_at(path: np.ndarray, s_cum: np.ndarray, s: float) -> float | None:
+    k = int(np.clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(path) - 2))
+    for kk in list(range(k, len(path) - 1)) + list(range(k - 1, -1, -1)):
+        d = path[kk + 1] - path[kk]
+        if np.hypot(*d) > 1e-9:
+            return math.atan2(d[1], d[0])
+    return None
+
+
+def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPlannerConfig,
+                     params: Go2Params) -> LookAhead:
+    """Look-ahead point on ``path`` reachable by a known-free, inflation-clear straight segment.
+
+    Path samples from the robot's projection on: each must be known free (cells within
+    ``footprint_free_radius`` of the robot count as free; the point itself must be FREE) and
+    have exact clearance >= r + m_look (or, for a robot already closer than that, no less than
+    the robot's own clearance); the first failing sample ends the candidates. The chord
+    robot -> candidate must pass the same test and, beyond that, keep at least
+    min(r + path_clearance_margin, the path's own clearance up to the candidate, the robot's
+    clearance) - 1 cm: it may cut a corner only where the path is roomy. The farthest such
+    candidate wins.
+    """
+    p = np.asarray(robot_xy, float).reshape(2)
+    path = np.asarray(path, float).reshape(-1, 2)
+    if len(path) == 0:
+        return LookAhead()
+    if len(path) == 1:
+        path = np.vstack([path, path])
+    clear_min = params.planning_radius + clearance_margins(view.resolution, config)[1]
+    preferred = max(params.planning_radius + config.path_clearance_margin, clear_min)
+    spacing = view.resolution / 2  # path samples (the planner guarantees the path in between)
+    chord_spacing = view.resolution / 8  # see clearance_margins
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    L2 = np.maximum((ab ** 2).sum(axis=1), 1e-18)
+    t = np.clip(((p - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
+    q = a + t[:, None] * ab
+    dq = np.linalg.norm(q - p, axis=1)
+    k = int(np.argmin(dq))
+    s_cum = path_arclength(path)
+    s0 = s_cum[k] + t[k] * math.sqrt(L2[k])
+    total = s_cum[-1]
+    s_end = min(s0 + config.lookahead_distance, total)
+    n = max(int(math.ceil((s_end - s0) / spacing)), 1)
+    s_samples = np.linspace(s0, s_end, n + 1)
+    samples = _point_at(path, s_cum, s_samples)
+    squares = hazard_squares(view, np.vstack([samples, p]), preferred)  # covers the chords too
+    clear0 = float(hazard_distance(view, p[None], preferred, squares)[0])
+    floor = min(clear_min, clear0) - 1e-9  # hard floor (not deeper than now inside the inflation)
+    fr = config.footprint_free_radius
+    d_path = hazard_distance(view, samples, preferred, squares)
+    clear = d_path >= floor
+    ok = clear & _known(view, samples, p, fr)
+    truncated = ""
+    n_ok = len(ok) if ok.all() else int(np.argmin(ok))
+    if n_ok < len(ok):
+        truncated = "obstacle" if not clear[n_ok] else "unknown"
+    # The point itself must lie in a FREE cell (the footprint exemption only covers the way
+    # there), short of where the path leaves known free space, so the robot never creeps out.
+    strict = _free(view, samples)
+    last = n_ok
+    leaving = np.nonzero(~strict & (np.cumsum(strict) > 0))[0]  # free -> not free along the path
+    if len(leaving) and leaving[0] <= n_ok:
+        last = int(np.searchsorted(s_samples, s_samples[leaving[0]] - config.boundary_stop_margin))
+        truncated = truncated or "unknown"
+    out = LookAhead(final=not truncated and s_end >= total - 1e-9, truncated=truncated,
+                    deviation=float(dq[k]))
+    heading_far = _tangent_at(path, s_cum, s_end)
+    need = np.minimum(np.minimum.accumulate(d_path), min(preferred, clear0)) - 0.01
+    need = np.maximum(need, floor)
+    free_pt = np.nonzero(strict[:last])[0]
+    step = max(1, len(free_pt) // 8)
+    cand = list(free_pt[::-1][::step])
+    if cand and cand[-1] != free_pt[0]:
+        cand.append(free_pt[0])
+    for i in cand:
+        seg = segment_samples(p, samples[i], chord_spacing)
+        if ((hazard_distance(view, seg, preferred, squares)[1:] >= need[i]).all()
+                and _known(view, seg, p, fr).all()):
+            out.point = samples[i].copy()
+            out.final = out.final and i == len(ok) - 1
+            break
+    if out.point is None:
+        out.final = False
+        out.heading = heading_far
+        return out
+    d = out.point - p
+    if math.hypot(*d) > config.heading_min_distance:
+        out.heading = math.atan2(d[1], d[0])
+    elif not out.final:
+        out.heading = heading_far
+    return out

@@ -1,0 +1,90 @@
+"""Local planner goal and parameters: the ``goal`` port's ``NavigationGoal``, the ``LocalPlannerConfig``
+and the planner's status names (``STATUSES``). The lowest module of the local planner (see
+``systems.control.local_planner``); the others import it.
+"""
+
+
+import dataclasses
+
+import numpy as np
+
+STATUSES = ("tracking", "reached", "unreachable", "blocked", "fault", "idle")
+
+
+@dataclasses.dataclass(kw_only=True)
+class NavigationGoal:
+    """The waypoint selector's decision, carried on the planner's ``goal`` port."""
+
+    # World xy (m) of the goal waypoint p*; None means "no goal" (decelerate to zero, idle).
+    xy: np.ndarray | None = None
+    # True when the navigator issued STOP: decelerate to zero and hold (xy is ignored).
+    stop: bool = False
+    # Time (s) the goal was issued; a new timestamp or xy triggers an immediate re-plan.
+    timestamp: float = -1.0
+
+
+@dataclasses.dataclass(kw_only=True)
+class LocalPlannerConfig:
+    """Local planner parameters (Go2 kinematic limits come from go2.yaml, not from here)."""
+
+    # s, period of the command update (20 Hz) and of the planner's tick.
+    control_period: float = 0.05
+    # s, periodic re-plan of the path with an unchanged goal and map.
+    replan_period: float = 0.5
+    # s, minimum time between re-plans triggered by a map change or an invalidated path
+    # (a goal change re-plans at once).
+    min_replan_interval: float = 0.2
+    # s, while the goal is unreachable, re-plans (periodic or on a map change) wait this long:
+    # a failed search explores the whole map.
+    unreachable_replan_period: float = 2.0
+    # m, resolution of the search grid (fine cells are grouped; <= map resolution means no
+    # downsampling). A coarse cell is blocked if any of its fine cells is, so passages narrower
+    # than about 2 * (radius + margin) + 1.5 fine cells can be missed at 0.1 m.
+    planning_resolution: float = 0.1
+    # If the downsampled search finds no path, search again at the map resolution (inside the
+    # first, smallest ellipse only).
+    fine_fallback: bool = True
+    # m, added to Go2Params.planning_radius for the planner's inflation; it covers the grid
+    # discretisation so that the look-ahead test and the hard safety filter (exact 0.35 m disk)
+    # accept every planned path (raised to 0.83 * resolution + 5 mm if smaller; see
+    # clearance_margins).
+    inflation_margin: float = 0.05
+    # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
+    # where space allows (room for tracking errors before the safety filter would fire).
+    path_clearance_margin: float = 0.15
+    # Extra cost per metre through UNKNOWN cells (a FREE metre costs 1).
+    unknown_cost: float = 2.0
+    # Cost bounds L = factor * straight distance + slack of the successive ellipse-bounded
+    # searches before the whole map is searched (a path found within its bound is optimal).
+    search_detour_factors: list[float] = dataclasses.field(default_factory=lambda: [1.25, 2.0])
+    # m, a blocked or unreachable goal is moved to the nearest reachable cell within this radius.
+    goal_snap_radius: float = 1.0
+    # m, a start inside the inflation is connected to the nearest clear cell within this radius.
+    start_snap_radius: float = 0.6
+    # m, distance along the path of the look-ahead point handed to the tracker.
+    lookahead_distance: float = 1.0
+    # m, the goal counts as reached within this distance of the base centre.
+    goal_tolerance: float = 0.2
+    # m, UNKNOWN cells this close to the base centre count as free for the look-ahead test: the
+    # robot's body stands there. OCCUPIED/NEGATIVE cells are never exempt.
+    footprint_free_radius: float = 0.35
+    # m, a look-ahead cut short by unknown space stops this far (along the path) before it.
+    boundary_stop_margin: float = 0.05
+    # m, below this distance to the look-ahead point the heading target is not re-aimed.
+    heading_min_distance: float = 0.3
+    # deg, heading error beyond which the robot turns in place before translating.
+    turn_in_place_angle_deg: float = 60.0
+    # m/s, largest backwards speed the tracker may use (overshoot corrections only).
+    max_reverse_speed: float = 0.2
+    # m/s, smallest per-axis velocity limit handed to ruckig (keeps every target reachable).
+    velocity_limit_floor: float = 0.03
+    # s, look-ahead of the safety filter and of the speed governor.
+    safety_horizon: float = 0.5
+    # Speed governor: translational speed <= gain * (free distance ahead) / safety_horizon.
+    speed_governor_gain: float = 0.8
+    # m/s, |measured - reference| translational velocity that re-synchronises the tracker.
+    resync_velocity_threshold: float = 0.3
+    # rad/s, |measured - reference| yaw rate that re-synchronises the tracker.
+    resync_yaw_rate_threshold: float = 0.6
+    # m, a robot farther than this from its path triggers a re-plan.
+    max_path_deviation: float = 0.75
