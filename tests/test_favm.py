@@ -116,3 +116,30 @@ def test_binning_approximates_exact_sums_and_per_trajectory_contributions():
     assert set(exact.per_trajectory) == {0, 1, 2}
     for terms in exact.per_trajectory.values():
         assert terms.m_fa.shape == (50,) and np.all(np.isfinite(terms.m_fa))
+
+
+def test_a_stale_future_is_one_fault_kind_counted_per_decision():
+    """issue 13 item 6: the age stays in the reason, the result-line key is the kind alone."""
+    from systems.decision.navigator_system import (FAVM_FAULTS, FavmSystemParams, ValueMapOutput,
+                                                   count_favm_fault, favm_for_decision)
+    from systems.decision.value_map import Candidates, ObservationValueMap
+    from systems.gaussians import make_gaussians
+    from systems.types import ImaginedFuture
+
+    xy = np.array([[1.0, 0.0], [0.0, 1.0]])
+    z = np.zeros(2)
+    vm = ValueMapOutput(value_map=ObservationValueMap(
+        candidates=Candidates(xy=xy, is_frontier=np.zeros(2, bool), distance=np.ones(2)),
+        m_act=z, m_sem=z, m_traj=z, m_heu=z, m_bar=z, heuristic_direction=np.array([1.0, 0.0]),
+        heuristic_source="heading"), robot_xy=np.zeros(2))
+    future = ImaginedFuture(gaussians=make_gaussians(np.array([[1.0, 0.0, 0.0]])), created_time=0.0)
+    params = FavmSystemParams(max_age_s=30.0)
+    faults = {}
+    ages = (30.5, 31.0, 45.25)
+    for now in ages:
+        out = favm_for_decision(vm, future, None, 7, now, params)
+        assert out.result is None and out.fault == "future_too_old" and f"{now:.1f} s" in out.reason
+        faults = count_favm_fault(faults, out)
+    assert faults == {"future_too_old": len(ages)} and set(faults) <= set(FAVM_FAULTS)
+    # a benign state (no future yet) is not a fault
+    assert count_favm_fault(faults, favm_for_decision(vm, ImaginedFuture(), None, 7, 1.0, params)) == faults

@@ -169,8 +169,21 @@ class ObservationValueMapSystem(LeafSystem):
 class FavmOutput:
     result: FavmResult | None = None  # None: no valid future (or too old)
     age_s: float = math.inf
-    reason: str = "no future"
+    reason: str = "no future"  # human-readable, may carry details (the age, the error)
+    fault: str = ""  # FAVM_FAULTS kind when the future could not be used; "" otherwise
     is_oracle: bool = False
+
+
+# Fault kinds of the FAVM stage: one result-line key per kind ("favm.<kind>"), counted per decision;
+# the details (an age, an error message) stay in FavmOutput.reason.
+FAVM_FAULTS = ("future_too_old", "rejected")
+
+
+def count_favm_fault(faults: dict, favm: "FavmOutput | None") -> dict:
+    """``faults`` with the decision's FAVM fault (if any) counted under its kind."""
+    if favm is None or not favm.fault:
+        return faults
+    return dict(faults, **{favm.fault: faults.get(favm.fault, 0) + 1})
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -215,7 +228,8 @@ def favm_for_decision(vm: ValueMapOutput, future: ImaginedFuture, g_obs: Gaussia
         return FavmOutput(reason="no valid future")
     age = now - future.created_time
     if age > params.max_age_s:
-        return FavmOutput(age_s=age, reason=f"future too old ({age:.1f} s)", is_oracle=future.is_oracle)
+        return FavmOutput(age_s=age, reason=f"future too old ({age:.1f} s)", fault="future_too_old",
+                          is_oracle=future.is_oracle)
     obs = FusedPrimitives.from_gaussians(g_obs) if g_obs is not None and len(g_obs) else None
     img = FusedPrimitives.from_gaussians(future.gaussians)
     prims = img if obs is None else FusedPrimitives(
@@ -227,7 +241,7 @@ def favm_for_decision(vm: ValueMapOutput, future: ImaginedFuture, g_obs: Gaussia
                            use_S=params.use_S, use_E=params.use_E, use_R=params.use_R,
                            per_trajectory=params.per_trajectory)
     except ValueError as e:
-        return FavmOutput(age_s=age, reason=f"rejected: {e}", is_oracle=future.is_oracle)
+        return FavmOutput(age_s=age, reason=f"rejected: {e}", fault="rejected", is_oracle=future.is_oracle)
     return FavmOutput(result=res, age_s=age, reason="ok", is_oracle=future.is_oracle)
 
 
@@ -464,9 +478,7 @@ class WaypointSelectorSystem(LeafSystem):
         hold = self._hold.HasValue(context) and float(self._hold.Eval(context)[0]) > 0.5
         new, goal, spin = navigator_step(st, vm=vm, favm=favm, detections=det, params=self._params,
                                          time=context.get_time(), hold=hold)
-        if favm is not None and favm.result is None and favm.reason not in ("no valid future", "no candidates", "no future"):
-            key = favm.reason.split(":")[0]
-            new.favm_faults = dict(new.favm_faults, **{key: new.favm_faults.get(key, 0) + 1})
+        new.favm_faults = count_favm_fault(new.favm_faults, favm)
         state.get_mutable_abstract_state(int(self._state)).set_value(new)
         state.get_mutable_abstract_state(int(self._goal)).set_value(goal)
         state.get_mutable_abstract_state(int(self._spin)).set_value(spin)
