@@ -60,7 +60,10 @@ class EpisodeConfig:
     segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
     faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/sim/fault_injection.py)
     world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
-    latency: str = "measured"  # "measured" or "fixed:SECONDS" per trajectory (3.0 = the paper's FlashWorld)
+    # imagination latency in sim time (systems/imagination/latency.py): "modelled" (the backend's figure;
+    # deterministic), "flashworld" (the paper's 3 s per trajectory), "fixed:SECONDS" per trajectory, or
+    # "measured" (this host's wall time: latency studies only, the outcome then depends on the machine)
+    latency: str = "modelled"
     wait: bool = True  # the robot waits for fresh future evidence (paper's simulation protocol)
     # The world model's config dataclass (registry.config_type(world_model), e.g. a NoisyOracleConfig
     # of the fidelity sweep); None = the registry's default config.
@@ -100,8 +103,22 @@ def random_policy_seed(seed: int, scenario_name: str) -> int:
     return (int(seed) * 1_000_003 + zlib.crc32(scenario_name.encode())) % (2 ** 31)
 
 
+def parse_latency(text: str) -> dict:
+    """AsyncImaginationParams fields of a latency spec: modelled | flashworld | measured | fixed:SECONDS."""
+    if text in ("modelled", "flashworld", "measured"):
+        return dict(latency=text)
+    if text.startswith("fixed:"):
+        try:
+            seconds = float(text[6:])
+        except ValueError:
+            seconds = math.nan
+        if seconds >= 0:
+            return dict(latency="fixed", fixed_latency_per_trajectory_s=seconds)
+    raise ValueError(f"latency {text!r}: expected modelled, flashworld, measured or fixed:SECONDS (>= 0)")
+
+
 def navigator_config_for_variant(variant: str, seed: int = 0, *, world_model: str = "layout",
-                                 latency: str = "measured", wait: bool = True) -> NavigatorConfig:
+                                 latency: str = "modelled", wait: bool = True) -> NavigatorConfig:
     """The NavigatorConfig of a named variant (one flag each, paper Table 2)."""
     if variant not in NAVIGATOR_VARIANTS:
         raise ValueError(f"unknown navigator variant {variant!r}; known: {', '.join(VARIANTS)}")
@@ -112,12 +129,7 @@ def navigator_config_for_variant(variant: str, seed: int = 0, *, world_model: st
     if world_model not in WORLD_MODELS:
         raise ValueError(f"unknown world model {world_model!r}; known: {', '.join(WORLD_MODELS)}")
     imag = dataclasses.replace(cfg.imagination, wait=wait, seed=seed)
-    if latency == "measured":
-        imag = dataclasses.replace(imag, latency="measured")
-    elif latency.startswith("fixed:"):
-        imag = dataclasses.replace(imag, latency="fixed", fixed_latency_per_trajectory_s=float(latency[6:]))
-    else:
-        raise ValueError(f"latency {latency!r}: expected 'measured' or 'fixed:SECONDS'")
+    imag = dataclasses.replace(imag, **parse_latency(latency))
     if variant == "n1":
         imag = dataclasses.replace(imag, trajectory_selection="n1")
     elif variant == "n5":
@@ -332,9 +344,12 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
         out["completed_triggers"] = ist.completed
         out["trigger_reasons"] = dict(ist.trigger_reasons)
         out["latency_per_trigger_s"] = float(np.mean(ist.latencies_s)) if ist.latencies_s else 0.0
-        out["wait_time_s"] = ist.wait_time_s
+        # wait ratio = time the robot actually held (whole decisions of the selector) / episode time;
+        # the modelled wait (latency while waiting, not quantised to decisions) beside it
         t = max(float(out.get("sim_time_s", 0.0)), 1e-9)
-        out["wait_ratio"] = ist.wait_time_s / t
+        out["held_time_s"] = status.held_time_s
+        out["wait_ratio"] = out["held_time_s"] / t
+        out["modelled_wait_s"] = ist.modelled_wait_s
         out["futures_accepted"] = ist.futures_accepted
         out["futures_rejected"] = ist.futures_rejected
         for k, v in ist.faults.items():

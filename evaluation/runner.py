@@ -75,8 +75,8 @@ class EpisodeSpec:
     def condition(self) -> str:
         """What distinguishes this run beyond (variant, world model): "" for the defaults."""
         parts = [f"{k}={_fmt_value(v)}" for k, v in sorted(self.world_model_config)]
-        latency = dict(self.extra).get("latency", "measured")
-        if latency != "measured":
+        latency = dict(self.extra).get("latency", "modelled")
+        if latency != "modelled":
             parts.append(f"latency={latency}")
         return ",".join(parts)
 

@@ -90,7 +90,7 @@ def _split(text: str) -> list[str]:
 def build_specs(args, episodes=None) -> list[EpisodeSpec]:
     """The (episode, variant, world model, condition) specs of a run, episode-major so that an
     interrupted run has every variant at about the same count."""
-    from evaluation.episode import IMAGINATION_VARIANTS, VARIANTS, WORLD_MODELS
+    from evaluation.episode import IMAGINATION_VARIANTS, VARIANTS, WORLD_MODELS, parse_latency
 
     variants = _split(args.variants)
     if not variants:
@@ -107,10 +107,12 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
         bad = [w for w in wms if w not in WORLD_MODELS]
         if bad or not wms:
             raise UsageError(f"unknown world model(s) {', '.join(bad) or '(none)'}; known: auto, {', '.join(WORLD_MODELS)}")
-    latencies = _split(getattr(args, "latency", "measured")) or ["measured"]
+    latencies = _split(getattr(args, "latency", "modelled")) or ["modelled"]
     for lat in latencies:
-        if lat != "measured" and not (lat.startswith("fixed:") and _is_float(lat[6:]) and float(lat[6:]) >= 0):
-            raise UsageError(f"--latency {lat!r}: expected measured or fixed:SECONDS")
+        try:
+            parse_latency(lat)
+        except ValueError as e:
+            raise UsageError(f"--latency: {e}") from None
     grid = parse_sweep(DEFAULT_SWEEP if sweep_text == "default" else sweep_text) if sweep_text else []
     imag = [v for v in variants if v in IMAGINATION_VARIANTS]
     if grid and not imag:
@@ -121,7 +123,7 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
     runs = []  # (variant, world model, world-model config, latency)
     for v in variants:
         if v not in IMAGINATION_VARIANTS:
-            runs.append((v, "none", (), "measured"))
+            runs.append((v, "none", (), "modelled"))
             continue
         for lat in latencies:
             runs += [(v, wm, (), lat) for wm in wms]
@@ -163,14 +165,6 @@ def log_invocation(out: Path, args, n_specs: int, n_todo: int) -> None:
                cpus=os.cpu_count(), **code_version())
     with open(Path(out) / "runs.jsonl", "a") as f:
         f.write(json.dumps(doc, default=str) + "\n")
-
-
-def _is_float(s: str) -> bool:
-    try:
-        float(s)
-    except ValueError:
-        return False
-    return True
 
 
 def _episodes_from_seeds(args):
@@ -254,7 +248,8 @@ def make_parser() -> argparse.ArgumentParser:
                     "remote (imagination variants only)")
     ap.add_argument("--sweep", nargs="?", const="default", default=None, metavar="GRID",
                     help=f"noisy_oracle fidelity grid for the imagination variants (default {DEFAULT_SWEEP})")
-    ap.add_argument("--latency", default="measured", help="measured | fixed:SECONDS, or a comma list of them "
+    ap.add_argument("--latency", default="modelled", help="modelled | flashworld | measured | fixed:SECONDS, or a "
+                    "comma list of them; modelled (the backend's bench figure) keeps episodes deterministic "
                     "(imagination variants)")
     ap.add_argument("--workers", type=int, default=None, help="parallel episodes (local default 1; ray default: "
                     "the cluster's CPUs)")

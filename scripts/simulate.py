@@ -129,8 +129,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the random policy / noise models")
     ap.add_argument("--world-model", default="layout", choices=list(WORLD_MODELS),
                     help="imagination backend for the imagination variants (oracle = simulation upper bound)")
-    ap.add_argument("--latency", default="measured",
-                    help="imagination latency in sim time: measured | fixed:SECONDS per trajectory")
+    ap.add_argument("--latency", default="modelled",
+                    help="imagination latency in sim time: modelled (the backend's bench figure, deterministic; "
+                         "default) | flashworld (the paper's 3 s per trajectory) | fixed:SECONDS per trajectory | "
+                         "measured (this host's wall time)")
     ap.add_argument("--wait", dest="wait", action="store_true", default=True,
                     help="wait for fresh future evidence (paper's simulation protocol; default)")
     ap.add_argument("--no-wait", dest="wait", action="store_false",

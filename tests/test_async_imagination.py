@@ -115,7 +115,7 @@ class _Hanging:
 
 
 @pytest.mark.parametrize("backend, expect", [(_Raising(), "rejected_future"), (_NaN(), "rejected_future"),
-                                             (_Hanging(), "deadline_abandoned")])
+                                             (_Hanging(), "backend_hung")])
 def test_failing_world_models_never_stop_control(backend, expect, monkeypatch):
     import dataclasses
 
@@ -123,7 +123,9 @@ def test_failing_world_models_never_stop_control(backend, expect, monkeypatch):
 
     sc = load_scenario(BUILTIN)
     cfg = navigator_config_for_variant("full")
-    cfg = dataclasses.replace(cfg, imagination=dataclasses.replace(cfg.imagination, deadline_s=0.5, min_interval_s=2.0))
+    # test backends have no modelled latency figure: a fixed one; the wall-clock hang guard at 0.5 s
+    cfg = dataclasses.replace(cfg, imagination=dataclasses.replace(
+        cfg.imagination, latency="fixed", fixed_latency_per_trajectory_s=0.1, hang_guard_wall_s=0.5, min_interval_s=2.0))
     original = ep.AddNavigator
 
     def add_with_backend(*args, **kw):
@@ -145,3 +147,49 @@ def test_fixed_latency_sets_the_wait_ratio():
     assert r["triggers"] >= 1
     assert 3.0 - 1e-9 <= r["latency_per_trigger_s"] <= 9.0 + 1e-9  # 3 s per trajectory, 1-3 trajectories
     assert r["wait_ratio"] > 0.05
+
+
+def test_latency_models_are_per_backend_figures_and_never_the_clock():
+    from systems.imagination.latency import FLASHWORLD, MODELLED_LATENCY, latency_per_trajectory
+
+    assert latency_per_trajectory("modelled", "layout") == MODELLED_LATENCY["layout"].per_trajectory_s > 0
+    assert latency_per_trajectory("modelled", "remote") == FLASHWORLD.per_trajectory_s == 3.0
+    assert [latency_per_trajectory("flashworld", "layout") * n for n in (1, 3, 5)] == [3.0, 9.0, 15.0]  # paper Table 2
+    assert latency_per_trajectory("fixed", "anything", 0.25) == 0.25
+    assert latency_per_trajectory("measured", "layout") is None
+    with pytest.raises(ValueError, match="no modelled latency for world model 'mine'"):
+        latency_per_trajectory("modelled", "mine")
+    with pytest.raises(ValueError, match="unknown latency model"):
+        latency_per_trajectory("slow", "layout")
+    assert navigator_config_for_variant("full").imagination.latency == "modelled"  # the simulation default
+    assert navigator_config_for_variant("full", latency="flashworld").imagination.latency == "flashworld"
+    with pytest.raises(ValueError, match="fixed:SECONDS"):
+        navigator_config_for_variant("full", latency="fixed:-1")
+
+
+def test_modelled_latency_past_the_deadline_is_abandoned_deterministically():
+    import dataclasses
+
+    sc = load_scenario(BUILTIN)
+    cfg = navigator_config_for_variant("full", latency="flashworld")  # 3 s per trajectory
+    cfg = dataclasses.replace(cfg, imagination=dataclasses.replace(cfg.imagination, deadline_s=2.0))
+    runs = [run_episode(sc, EpisodeConfig(variant="full", navigator=cfg, max_steps=40)) for _ in range(2)]
+    r = runs[0]
+    assert r["triggers"] >= 1 and r["faults"].get("imagination.deadline_abandoned", 0) >= 1, r["faults"]
+    assert r["futures_accepted"] == 0
+    drop = ("wall_time_s", "worker_rss_mb")
+    assert {k: v for k, v in runs[0].items() if k not in drop} == {k: v for k, v in runs[1].items() if k not in drop}
+
+
+def test_wait_ratio_is_the_time_actually_held():
+    """n1 with fixed 0.7 s: each trigger's job is in flight for 0.7 s, so the selector (deciding just
+    after the imagination update of each 0.5 s tick) holds the trigger's decision and the next one:
+    2 x 0.5 s per completed trigger; the modelled wait is 0.7 s per trigger."""
+    sc = load_scenario(BUILTIN)
+    r = run_episode(sc, EpisodeConfig(variant="n1", world_model="layout", latency="fixed:0.7", max_steps=80))
+    assert r["outcome"] != "error", r
+    assert r["triggers"] >= 1 and r["completed_triggers"] == r["triggers"]
+    assert r["latency_per_trigger_s"] == pytest.approx(0.7)
+    assert r["held_time_s"] == pytest.approx(2 * 0.5 * r["completed_triggers"])
+    assert r["wait_ratio"] == pytest.approx(r["held_time_s"] / r["sim_time_s"])
+    assert r["modelled_wait_s"] == pytest.approx(0.7 * r["completed_triggers"])

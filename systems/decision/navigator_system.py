@@ -252,6 +252,11 @@ def favm_for_decision(vm: ValueMapOutput, future: ImaginedFuture, g_obs: Gaussia
 class NavigatorParams:
     policy: str = "value_map"  # value_map (the paper) | frontier (Yamauchi baseline) | random (floor)
     decision_period: float = 0.5  # s, one decision = one step (DESIGN.md §6)
+    # s after each tick of the decision clock: the mapper, the history and AsyncImagination update
+    # at the tick itself (offset 0) and Drake runs simultaneous events on the state from before all
+    # of them, so the selector decides just after them and sees that tick's map, a hold raised by a
+    # trigger at that tick, and a future published at it (BUILD_NOTES "Event order").
+    decision_offset_s: float = 0.001
     selector: SelectorParams = dataclasses.field(default_factory=SelectorParams)
     random_seed: int = 0  # seed of the `random` policy
     random_hold_decisions: int = 10  # the random policy keeps a waypoint this many decisions
@@ -315,6 +320,8 @@ class NavigatorStatus:
     no_candidate_decisions: int = 0
     favm_faults: dict = dataclasses.field(default_factory=dict)
     pose_faults: int = 0
+    hold_decisions: int = 0  # decisions the robot held still waiting for imagination (wait mode)
+    held_time_s: float = 0.0  # hold_decisions x the decision period: the time actually held
 
 
 def verified_target_points(detections) -> np.ndarray | None:
@@ -457,7 +464,7 @@ class WaypointSelectorSystem(LeafSystem):
         self._state = self.DeclareAbstractState(AbstractValue.Make(NavigatorState()))
         self._goal = self.DeclareAbstractState(AbstractValue.Make(NavigationGoal()))
         self._spin = self.DeclareAbstractState(AbstractValue.Make(False))
-        self.DeclarePeriodicUnrestrictedUpdateEvent(params.decision_period, 0.0, self._update)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(params.decision_period, params.decision_offset_s, self._update)
         self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(NavigationGoal()),
                                        lambda c, o: o.set_value(c.get_abstract_state(int(self._goal)).get_value()),
                                        prerequisites_of_calc={self.abstract_state_ticket(self._goal)})
@@ -497,7 +504,8 @@ class WaypointSelectorSystem(LeafSystem):
             first_target_sighting_step=st.first_target_sighting_step,
             first_target_sighting_time=st.first_target_sighting_time,
             no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults),
-            pose_faults=st.pose_faults))
+            pose_faults=st.pose_faults, hold_decisions=st.hold_decisions,
+            held_time_s=st.hold_decisions * self._params.decision_period))
 
 
 class CommandMux(LeafSystem):

@@ -10,11 +10,15 @@ Triggers (each a config value; never while a job is in flight; at most one per m
 
 Execution modes:
   - `sim_time` (reproducible, the default in simulation): the job is computed at the trigger,
-    but its result becomes available only after a latency in *simulated* time: `measured` (the
-    backend's and pipeline's own wall time) or `fixed` seconds per trajectory (3.0 emulates the
-    paper's FlashWorld figure, ≈ 9 s per N = 3 trigger). With `wait` the robot holds still until
-    the result is in (the paper's simulation protocol; the wait ratio measures it); without, it
-    keeps executing its previous waypoint (the real-robot protocol).
+    but its result becomes available only after a latency in *simulated* time
+    (systems/imagination/latency.py): `modelled` (the default: the backend's own figure per
+    trajectory, measured once by scripts/bench.py), `flashworld` (the paper's 3 s per
+    trajectory), `fixed` seconds per trajectory, or `measured` (this host's wall time; latency
+    studies only, not deterministic). A job whose latency exceeds `deadline_s` is abandoned at
+    the deadline (deterministic); a wall-clock guard (`hang_guard_wall_s`) only catches a backend
+    that truly hangs. With `wait` the robot holds still until the result is in (the paper's
+    simulation protocol; the wait ratio measures it); without, it keeps executing its previous
+    waypoint (the real-robot protocol).
   - `threaded` (hardware): a worker thread runs the backend while control continues; a result
     arrives when ready; a job past its deadline is abandoned and counted.
 
@@ -35,19 +39,19 @@ from pydrake.systems.framework import Context, LeafSystem, State
 
 from systems.gaussians import SOURCE_IMG, Gaussians, select_gaussians
 from systems.imagination.config import ImaginationConfig
+from systems.imagination.latency import LATENCY_MODELS, latency_per_trajectory
 from systems.imagination.occluder_sampler import CameraTrajectory, SamplerResult, look_at_poses
 from systems.imagination.pipeline import imagine_futures
 from systems.types import UNKNOWN, ImaginedFuture, OccupancyMap, RgbdFrame
 
 MODES = ("sim_time", "threaded")
-LATENCY_MODELS = ("measured", "fixed")
 SELECTIONS = ("all", "n1", "n5")
 
 
 @dataclasses.dataclass(kw_only=True)
 class AsyncImaginationParams:
     mode: str = "sim_time"  # sim_time | threaded
-    latency: str = "measured"  # measured | fixed (sim_time mode)
+    latency: str = "modelled"  # sim_time mode: modelled | flashworld | fixed | measured (systems/imagination/latency.py)
     fixed_latency_per_trajectory_s: float = 3.0  # s per trajectory with latency = fixed (FlashWorld N=1)
     wait: bool = True  # hold the robot while a job is in flight (sim protocol); False = keep executing
     update_period: float = 0.5  # s, the trigger clock (one decision)
@@ -58,7 +62,10 @@ class AsyncImaginationParams:
     low_progress_cells: int = 400  # explored cells gained within the window below this = low progress
     refresh_interval_s: float = 30.0  # s, trigger anyway after this long
     min_interval_s: float = 10.0  # s from the end of one job to the next trigger
-    deadline_s: float = 20.0  # s, threaded: a job older than this is abandoned
+    deadline_s: float = 20.0  # s: a job whose latency (sim_time: modelled, in sim time; threaded: wall) exceeds this is abandoned
+    # s of host wall time, sim_time mode: a backend still running after this is deemed hung, abandoned and
+    # counted ("backend_hung"); far above any real job, so machine load never changes an outcome
+    hang_guard_wall_s: float = 600.0
     trajectory_selection: str = "all"  # all (the sampler's L, R, U) | n1 (single) | n5 (dense: + wider L/R)
     n5_extra_radius: float = 0.75  # m, n5: the two extra orbits are this much wider than d_c
     imagination: ImaginationConfig = dataclasses.field(default_factory=ImaginationConfig)
@@ -71,7 +78,9 @@ class ImaginationStatus:
     completed: int = 0
     trigger_reasons: dict = dataclasses.field(default_factory=dict)
     latencies_s: tuple = ()  # per completed trigger (simulated latency in sim_time mode)
-    wait_time_s: float = 0.0  # total time the robot was held waiting for a result
+    # s a job was in flight with `wait` on (the modelled wait; the robot's actual hold is counted
+    # by the waypoint selector in whole decisions, NavigatorStatus.hold_decisions)
+    modelled_wait_s: float = 0.0
     faults: dict = dataclasses.field(default_factory=dict)  # kind -> count
     in_flight: bool = False
     waiting: bool = False
@@ -215,6 +224,9 @@ class AsyncImagination(LeafSystem):
             raise ValueError(f"unknown mode {params.mode!r}; known: {MODES}")
         if params.latency not in LATENCY_MODELS:
             raise ValueError(f"unknown latency model {params.latency!r}; known: {LATENCY_MODELS}")
+        # s per trajectory in sim_time mode (None: measured); raises for a backend without a figure
+        self._latency_per_traj = latency_per_trajectory(params.latency, getattr(world_model, "name", ""),
+                                                        params.fixed_latency_per_trajectory_s)
         if params.trajectory_selection not in SELECTIONS:
             raise ValueError(f"unknown trajectory selection {params.trajectory_selection!r}; known: {SELECTIONS}")
         self._wm = world_model
@@ -298,16 +310,17 @@ class AsyncImagination(LeafSystem):
             g_obs = self._g_obs.Eval(context)
             if p.mode == "sim_time":
                 # The job runs to completion now (reproducible); a worker thread with a wall-clock
-                # deadline guards against a backend that hangs (abandoned and counted).
+                # guard catches a backend that hangs (abandoned and counted).
                 w0 = time.perf_counter()
                 ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+                hung = False
                 try:
-                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed).result(timeout=p.deadline_s)
+                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed).result(timeout=p.hang_guard_wall_s)
                 except concurrent.futures.TimeoutError:
-                    res = None
+                    res, hung = None, True
                     st = dataclasses.replace(st, status=dataclasses.replace(
-                        st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
-                        last_reason=f"backend exceeded its {p.deadline_s:.1f} s deadline"))
+                        st.status, faults=_bump(st.status.faults, "backend_hung"),
+                        last_reason=f"backend still running after {p.hang_guard_wall_s:.1f} s of wall time"))
                 except Exception as e:  # noqa: BLE001 - imagine_futures should not raise; count if it does
                     res = None
                     st = dataclasses.replace(st, status=dataclasses.replace(
@@ -316,7 +329,12 @@ class AsyncImagination(LeafSystem):
                 finally:
                     ex.shutdown(wait=False)
                 wall = time.perf_counter() - w0
-                latency = wall if p.latency == "measured" else p.fixed_latency_per_trajectory_s * len(trajs)
+                latency = wall if self._latency_per_traj is None else self._latency_per_traj * len(trajs)
+                if latency > p.deadline_s and not hung:  # deterministic: the modelled job misses its deadline
+                    res, latency = None, p.deadline_s
+                    st = dataclasses.replace(st, status=dataclasses.replace(
+                        st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
+                        last_reason=f"imagination latency exceeds the {p.deadline_s:.1f} s deadline"))
                 job = _Job(started=now, available_at=now + latency, result=res, trajectories=trajs)
                 if latency <= 0:
                     st = _publish(st, res, job, now)
@@ -332,5 +350,5 @@ class AsyncImagination(LeafSystem):
         if waiting:
             wait_add = p.update_period if p.mode == "threaded" else max(0.0, min(p.update_period, st.job.available_at - now))
         st = dataclasses.replace(st, status=dataclasses.replace(
-            st.status, in_flight=st.job is not None, waiting=waiting, wait_time_s=st.status.wait_time_s + wait_add))
+            st.status, in_flight=st.job is not None, waiting=waiting, modelled_wait_s=st.status.modelled_wait_s + wait_add))
         state.get_mutable_abstract_state(int(self._state)).set_value(st)
