@@ -347,7 +347,9 @@ def test_bad_trajectories_and_backends_reject_only_that_future(start):
     assert res.futures == [] and res.reason == "no trajectories"
 
 
-def test_weak_alignment_and_low_opacity_keep_low_confidence(start):
+def test_weak_alignment_and_low_backend_confidence_keep_low_confidence(start):
+    """c = c_backend · c_align: the backend's one confidence per primitive (issue 13: the opacity is
+    not multiplied in again; a FlashWorld PLY's confidence already is its opacity)."""
     _, frame, _, caster, sr = start
     oracle = _oracle(caster, 1.0)
 
@@ -357,6 +359,11 @@ def test_weak_alignment_and_low_opacity_keep_low_confidence(start):
         keep = g.means[:, 0] > 0.3 * g.means[:, 2]
         from systems.gaussians import select_gaussians
         s.gaussians = select_gaussians(g, keep)
+        s.gaussians.confidences[:] = 0.5
+        return s
+
+    def faint(req):  # the whole future at opacity 0.5, confidence untouched
+        s = oracle.imagine(req)
         s.gaussians.opacities[:] = 0.5
         return s
 
@@ -365,6 +372,11 @@ def test_weak_alignment_and_low_opacity_keep_low_confidence(start):
     assert full.futures[0].accepted and part.futures[0].accepted
     assert part.futures[0].overlap < 0.5 * full.futures[0].overlap
     assert np.max(part.aligned[0].confidences) < 0.5 * np.median(full.aligned[0].confidences)
+    # one confidence per primitive: c = c_backend · c_align, whatever the opacity
+    c_align = part.futures[0].alignment_confidence
+    np.testing.assert_allclose(part.aligned[0].confidences, np.float32(0.5) * np.float32(c_align), rtol=1e-6)
+    dim = imagine_futures(frame, sr.trajectories[:1], FakeBackend(faint), Gaussians(), seed=0)
+    np.testing.assert_allclose(dim.aligned[0].confidences, full.aligned[0].confidences, rtol=1e-6)
 
 
 def test_summary_schema(start):
@@ -446,3 +458,22 @@ def test_configs_load_from_yaml():
         yaml_load_typed(schema=ImaginationConfig, data="voxle: 0.1")
     with pytest.raises(ValueError):
         imagine_futures(None, [], NoImagination(), None, ImaginationConfig(outlier_rule="magic"))
+
+
+def test_a_faithful_future_passes_the_confidence_thresholds(start):
+    """issue 13 item 5: imagined floor that a correct future shows is confident enough to count as
+    navigable support (value map) and is not 'uncertain' for R (FAVM); the layout prior's floor next
+    to the observed floor passes too, its far, speculative floor does not."""
+    from systems.decision.favm import FavmParams
+    from systems.decision.value_map import ValueMapParams
+    from systems.imagination.world_models.layout import LayoutWorldModel
+
+    _, frame, _, caster, sr = start
+    thresholds = max(FavmParams().low_confidence, ValueMapParams().imagined_min_confidence)
+    oracle = imagine_futures(frame, sr.trajectories, _oracle(caster, 1.0), Gaussians(), seed=0)
+    layout = imagine_futures(frame, sr.trajectories, LayoutWorldModel(), Gaussians(), seed=0, text_prompt="find the cat")
+    for res, share in ((oracle, 0.95), (layout, 0.25)):
+        g = res.g_img
+        floor = np.abs(g.means[:, 2]) < 0.05
+        assert floor.sum() > 100
+        assert np.mean(g.confidences[floor] >= thresholds) >= share, (res.backend, np.median(g.confidences[floor]))

@@ -28,7 +28,6 @@ class ImaginationConfig:
     virtual_view_weight: float = 1.0  # vote weight of a backend's virtual view
     vote_unknown: bool = False  # label 0 (unknown) pixels vote too
     # ---- confidence ----
-    opacity_confidence: bool = True  # imagined confidence × opacity (low opacity keeps low confidence)
     label_agreement_confidence: bool = True  # fused imagined voxel confidence × winning-label weight fraction
     # ---- fusion (App. C Merge) ----
     voxel: float = 0.05  # m, fusion voxel edge

@@ -18,8 +18,10 @@ For each camera trajectory τ^(v) of the ensemble (systems/imagination/occluder_
    vote only if p_i is inside the image and |D_rend^(m) − D_obs^(m)(p_i)| < τ_d (D_rend = the
    primitive's own depth in view m); ℓ_i = argmax_c Σ_m w_i^(m) 1[Y^(m)(p_i) = c] with
    w_i^(m) = view weight × (1 − |ΔD| / τ_d).  No valid vote: the backend's label is kept.
-5. Confidence.  c_i = c_backend · c_align · opa_i with c_align = min(1, overlap / full_overlap)
-   · inlier fraction (weak alignment and low opacity keep low confidence).
+5. Confidence.  c_i = c_backend · c_align with c_align = min(1, overlap / full_overlap)
+   · inlier fraction: one confidence per primitive, the backend's own (``ImaginedScene``
+   confidences; a FlashWorld PLY without one gets its opacity at the format boundary,
+   world_models/flashworld_format.py), never multiplied by the opacity again.
 6. Fusion.  G_img = ∪_v G̃^(v) merged in a voxel grid (``voxel``):
    μ_κ = Σ w_i μ_i / Σ w_i (also colour, radius, opacity), ℓ_κ = argmax_c Σ w_i 1[ℓ_i = c],
    w_i = c_i, traj id = weighted majority, c_κ = (Σ w_i c_i / Σ w_i) · label agreement
@@ -300,10 +302,7 @@ def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Ga
         new_labels, voted = transfer_labels(gw.means, gw.labels, views, tau_d=config.tau_d,
                                             vote_unknown=config.vote_unknown)
         gw.labels = new_labels
-        c = gw.confidences * np.float32(est.confidence)
-        if config.opacity_confidence:
-            c = c * gw.opacities
-        gw.confidences = np.clip(c, 0, 1).astype(np.float32)
+        gw.confidences = np.clip(gw.confidences * np.float32(est.confidence), 0, 1).astype(np.float32)
         timings["transfer"] += time.perf_counter() - tt
         rec.num_transferred, rec.num_views = int(voted.sum()), len(views)
         rec.num_gaussians = len(gw)
