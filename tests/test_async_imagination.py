@@ -193,3 +193,28 @@ def test_wait_ratio_is_the_time_actually_held():
     assert r["held_time_s"] == pytest.approx(2 * 0.5 * r["completed_triggers"])
     assert r["wait_ratio"] == pytest.approx(r["held_time_s"] / r["sim_time_s"])
     assert r["modelled_wait_s"] == pytest.approx(0.7 * r["completed_triggers"])
+
+
+WALL_CLOCK_FIELDS = ("wall_time_s",)
+
+
+def test_a_full_layout_episode_is_a_function_of_its_inputs_even_on_a_loaded_machine():
+    """issue 13: modelled latency (the default) never reads the host's clock, so the same episode
+    gives the same result line, also while another process loads the CPU."""
+    import subprocess
+    import sys
+
+    sc = load_scenario(BUILTIN)
+    cfg = EpisodeConfig(variant="full", world_model="layout", max_steps=40)
+    quiet = run_episode(sc, cfg)
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        loaded = run_episode(sc, cfg)
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
+    assert quiet["outcome"] != "error" and quiet["triggers"] >= 1, quiet
+    assert quiet["latency_model"] == "modelled"
+    drop = set(WALL_CLOCK_FIELDS)
+    assert {k: v for k, v in quiet.items() if k not in drop} == {k: v for k, v in loaded.items() if k not in drop}
