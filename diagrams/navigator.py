@@ -32,6 +32,7 @@ from systems.decision.navigator_system import (CommandMux, FavmSystem, FavmSyste
                                                ObservationValueMapSystem, WaypointSelectorSystem,
                                                landmark_relevance_by_label)
 from systems.decision.value_map import ValueMapParams
+from systems.decision.waypoint_selector import target_goal_radius_for
 from systems.imagination.async_imagination import AsyncImagination, AsyncImaginationParams
 from systems.imagination.occluder_sampler import SamplerParams
 from systems.imagination.occluder_sampler_system import OccluderSampler
@@ -73,11 +74,17 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     rel = landmark_relevance_by_label(prior, task.target_id, landmarks)
     mapper_cfg = dataclasses.replace(config.mapper, target_category=task.target_name)
     mapper = builder.AddNamedSystem(f"{name}_mapper", Mapper(mapper_cfg, segmenter))
+    # Robot sizes from the one footprint (models/go2): the value map's candidates and the selector's
+    # target goal radius keep the clearance the planner can reach (circumscribed radius + margins).
+    clearance = reachable_clearance(go2.planning_radius, config.mapper.grid_resolution, config.planner)
     vm = builder.AddNamedSystem(f"{name}_value_map", ObservationValueMapSystem(
-        dataclasses.replace(config.value_map, robot_radius=reachable_clearance(
-            go2.planning_radius, config.mapper.grid_resolution, config.planner)), rel,
+        dataclasses.replace(config.value_map, robot_radius=clearance), rel,
         history_period=config.navigator.decision_period))
-    sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(config.navigator))
+    selector = config.navigator.selector
+    selector = dataclasses.replace(selector, target_goal_radius=target_goal_radius_for(selector, config.mapper.grid_resolution,
+                                                                                       clearance))
+    sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(
+        dataclasses.replace(config.navigator, selector=selector)))
     planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(config.planner, go2))
     mux = builder.AddNamedSystem(f"{name}_command_mux", CommandMux())
     builder.Connect(mapper.GetOutputPort("occupancy"), vm.GetInputPort("occupancy"))

@@ -31,7 +31,7 @@ from diagrams.navigator import AddNavigator, ConnectNavigator, NavigatorConfig, 
 from diagrams.station import MakeNavigationStation, SetStartPose, StationConfig
 from evaluation.metrics import episode_metrics
 from models.go2.params import load_go2_params
-from scenes.grid import build_nav_grid
+from scenes.grid import build_nav_grid, ground_truth_radius
 from scenes.ground_truth import GroundTruth
 from scenes.scenario import Scenario
 from systems.decision.navigator_system import NavigatorParams
@@ -72,6 +72,9 @@ class EpisodeConfig:
     # with scripts/replay.py); "" = no recording. record_metadata goes into its header.json.
     record_data: str = ""
     record_metadata: dict = dataclasses.field(default_factory=dict)
+    # Record a per-decision-step trace (evaluation/trace.py): result["trace"] is then an
+    # EpisodeTrace object (not JSON: callers pop it and save it, e.g. trace.save(path)).
+    trace: bool = False
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -178,7 +181,7 @@ def run_episode(scenario, cfg: EpisodeConfig | None = None, *, meshcat=None, rec
 
 def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=ConnectNavigator) -> dict:
     go2 = load_go2_params()
-    world = sim_world(scene, go2.planning_radius)
+    world = sim_world(scene, ground_truth_radius(go2.footprint))  # the metric's grid (issue 13)
     scenario = world.scenario
     gt = GroundTruth.build(scenario, world.nav_grid)
     station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height,
@@ -266,6 +269,10 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
     events = station.GetOutputPort("gt_events").Eval(station_ctx)
     message = ""
     max_speed = 0.0
+    tracer = None
+    if cfg.trace:  # read-only port Evals, one row per step (evaluation/trace.py)
+        from evaluation.trace import TraceRecorder
+        tracer = TraceRecorder(gt=gt, station=station, context=context, nav=nav, scripted=scripted)
     try:
         while steps < max_steps:
             for k in range(sub):
@@ -275,6 +282,8 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
                 max_speed = max(max_speed, float(np.hypot(v[0], v[1])))
             steps += 1
             events = station.GetOutputPort("gt_events").Eval(station_ctx)
+            if tracer is not None:
+                tracer.sample(events)
             if events.in_hazard:
                 hazard = True
                 break
@@ -307,7 +316,24 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
                max_speed_mps=max_speed)
     if nav is not None:
         _add_navigator_stats(out, nav, context)
+    if tracer is not None:
+        try:
+            out["trace"] = tracer.finish(_trace_meta(out, scenario, cfg))
+        except Exception as e:  # noqa: BLE001 - a trace problem never changes the episode's result
+            out["trace_error"] = f"{type(e).__name__}: {e}"
     return out
+
+
+def _trace_meta(out: dict, scenario: Scenario, cfg: EpisodeConfig) -> dict:
+    """What a trace carries once (evaluation/trace.py): the episode's identity and outcome, the
+    start pose and the target centres (ground truth, for the inspector). No wall time."""
+    keys = ("scenario", "variant", "world_model", "target", "outcome", "steps", "dtg_m", "spl", "shortest_path_m",
+            "path_length_m", "collisions", "hazard_entries", "hazard_kind", "message", "faults", "triggers")
+    meta = {k: out[k] for k in keys if k in out}
+    meta.update(step_s=STEP_S, seed=cfg.seed, latency=cfg.latency, start_xy=[float(v) for v in scenario.start.xy],
+                start_yaw=math.radians(float(scenario.start.yaw_deg)), success_distance=float(scenario.success_distance),
+                target_xy=[[float(o.center[0]), float(o.center[1])] for o in (scenario.target_objects() or [])])
+    return meta
 
 
 def _add_navigator_stats(out: dict, nav: dict, context) -> None:

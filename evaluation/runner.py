@@ -35,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.trace import TRACES_DIR, trace_file_name, write_atomic
+
 EXECUTORS = ("local", "ray")
 RAY_MISSING = ("--executor ray needs the optional dependency 'ray', which is not installed: "
                "pip install 'ray[default]>=2.9' (the cluster's nodes need this project and the same "
@@ -163,11 +165,17 @@ def run_spec(spec: EpisodeSpec) -> dict:
     try:
         sc = apply_episode(load_spec_scenario(spec), spec)
         cfg = EpisodeConfig(variant=spec.variant, max_steps=spec.max_steps, width=spec.width, height=spec.height,
-                            seed=spec.seed, **dict(spec.extra))
+                            seed=spec.seed, trace=True, **dict(spec.extra))
         if spec.variant in IMAGINATION_VARIANTS or spec.world_model != "none":
             cfg = dataclasses.replace(cfg, world_model=spec.world_model, world_model_config=world_model_config_of(
                 spec.world_model, dict(spec.world_model_config)))
         r = run_episode(sc, cfg)
+        trace = r.pop("trace", None)  # an EpisodeTrace: travels as npz bytes, the parent writes it
+        if trace is not None:
+            try:
+                r[TRACE_BYTES_KEY] = trace.to_bytes()
+            except Exception as e:  # noqa: BLE001 - a trace problem never changes the result
+                r["trace_error"] = f"{type(e).__name__}: {e}"
         if spec.world_model_config:
             r["world_model_config_applied"] = "world_model_config" in r
     except Exception as e:  # noqa: BLE001 - recorded, never raised
@@ -444,6 +452,25 @@ def make_executor(name: str = "local", *, workers: int | None = None, timeout_s:
 # --------------------------------------------------------------------------------------------
 # results.jsonl
 
+TRACE_BYTES_KEY = "_trace_npz"  # a worker result's trace (npz bytes), replaced by "trace" in the line
+
+
+def write_result_trace(out_dir: Path, key: str, blob: bytes | None) -> dict:
+    """Writes an episode's trace to DIR/traces/ (atomically; a rerun overwrites it) and returns the
+    result-line fields: ``trace`` (the path relative to DIR) or ``trace_error``. Without a trace
+    (a crashed worker, a fake episode function) a stale file of an earlier run of the key is removed."""
+    rel = f"{TRACES_DIR}/{trace_file_name(key)}"
+    path = Path(out_dir) / rel
+    try:
+        if blob is None:
+            path.unlink(missing_ok=True)
+            return {}
+        write_atomic(path, blob)
+    except OSError as e:
+        return dict(trace_error=f"cannot write {rel}: {e}")
+    return dict(trace=rel)
+
+
 def read_results(path: Path) -> list[dict]:
     """Reads results.jsonl, skipping a torn last line (an interrupted write)."""
     out = []
@@ -513,6 +540,9 @@ def run_specs(specs: list[EpisodeSpec], out_dir: Path, *, workers: int | None = 
     todo = pending_specs(specs, results_path, resume=resume, retry_errors=retry_errors)
     if not resume and results_path.exists():
         results_path.unlink()
+    if not resume:  # a fresh run: the traces of the previous one go with its results.jsonl
+        for old in (out_dir / TRACES_DIR).glob("*.npz"):
+            old.unlink()
     ex = make_executor(executor, workers=workers, timeout_s=timeout_s, ray_address=ray_address,
                        episodes_per_worker=episodes_per_worker, episode_fn=episode_fn)
     results = []
@@ -525,7 +555,10 @@ def run_specs(specs: list[EpisodeSpec], out_dir: Path, *, workers: int | None = 
                     f.flush()
 
         def emit(spec: EpisodeSpec, r: dict) -> None:
+            blob = r.pop(TRACE_BYTES_KEY, None) if isinstance(r, dict) else None
             line = finalize_result(spec, r)
+            # The trace is written before the line that points to it.
+            line.update(write_result_trace(out_dir, spec.key, blob if isinstance(blob, bytes) else None))
             f.write(json.dumps(line) + "\n")
             f.flush()
             results.append(line)

@@ -10,7 +10,10 @@ generator, deterministic by (family, seed)), a scenario file path (a folder suit
 stores each episode's start pose, target and instruction, plus a hash of the scene geometry, so
 that a later run (another variant, a resumed run, another machine) provably sees the same
 episodes: the runner applies the manifest's start and target and records an error if the scene
-no longer hashes the same (the generator or the file changed).
+no longer hashes the same (the generator or the file changed). A procedural suite's manifest also
+records the generator version (``scenes.generator.GENERATOR_VERSION``) and the seed purpose
+(``scenes.seeds``: evaluation 0-999 unless another purpose is asked for); reusing one made by
+another generator version for ``--resume`` is an error (the scenes differ).
 
 Suites (:data:`SUITES`): ``objectnav`` (the apartment family; ``apartment`` is an alias),
 ``occlusion``, ``unknown_risk``: :data:`DEFAULT_EPISODES` seeds each (0-49), or the seeds given.
@@ -31,7 +34,7 @@ import json
 import math
 from pathlib import Path
 
-MANIFEST_FORMAT = 1
+MANIFEST_FORMAT = 2  # 2 adds generator_version and purpose; format 1 (generator version 1) still loads
 DEFAULT_EPISODES = 50
 # Named procedural suites -> generator family.
 SUITES = {"objectnav": "apartment", "apartment": "apartment", "occlusion": "occlusion",
@@ -67,6 +70,12 @@ class SuiteManifest:
     source: str  # how the list was made, e.g. "generator family occlusion, seeds 0-49"
     episodes: tuple[Episode, ...]
     format: int = MANIFEST_FORMAT
+    # scenes.generator.GENERATOR_VERSION the episodes were generated with; None: no generated
+    # episodes (a folder or HM3D suite). Format-1 manifests predate it: version 1.
+    generator_version: int | None = None
+    # scenes.seeds purpose of the seeds ("evaluation" | "calibration" | "training"); None: not a
+    # procedural suite, or a format-1 manifest.
+    purpose: str | None = None
 
 
 # --------------------------------------------------------------------------------------------
@@ -145,16 +154,17 @@ def is_suite_name(suite: str) -> bool:
     return suite in SUITES or suite.startswith(HM3D_PREFIX) or Path(suite).is_dir()
 
 
-def build_manifest(suite: str, seeds=None) -> SuiteManifest:
-    """The manifest of a named suite (seeds: None = the suite's default list), a folder of
-    scenario files, or an HM3D episode file ("hm3d:FILE"). Generates / loads every scenario."""
+def build_manifest(suite: str, seeds=None, purpose: str = "evaluation") -> SuiteManifest:
+    """The manifest of a named suite (seeds: None = the suite's default list; every seed must lie
+    in the range of ``purpose``, scenes/seeds.py), a folder of scenario files, or an HM3D episode
+    file ("hm3d:FILE"). Generates / loads every scenario."""
     if suite.startswith(HM3D_PREFIX):
         if seeds is not None:
             raise SuiteError("--seeds applies to the procedural suites only (an HM3D suite is its episode file)")
         return _hm3d_manifest(Path(suite[len(HM3D_PREFIX):]))
     if suite in SUITES:
         seeds = list(DEFAULT_SEEDS[suite] if seeds is None else seeds)
-        return _family_manifest(suite, seeds)
+        return _family_manifest(suite, seeds, purpose)
     if Path(suite).is_dir():
         if seeds is not None:
             raise SuiteError("--seeds applies to the procedural suites only (a folder suite is its files)")
@@ -163,10 +173,15 @@ def build_manifest(suite: str, seeds=None) -> SuiteManifest:
                      f"or {HM3D_PREFIX}EPISODES.json.gz")
 
 
-def _family_manifest(suite: str, seeds: list[int]) -> SuiteManifest:
-    from scenes.generator import GenerationError, generate  # evaluation may call the generator
+def _family_manifest(suite: str, seeds: list[int], purpose: str = "evaluation") -> SuiteManifest:
+    from scenes.generator import GENERATOR_VERSION, GenerationError, generate  # evaluation may call the generator
+    from scenes.seeds import SeedRangeError, check_seeds
 
     fam = SUITES[suite]
+    try:
+        check_seeds(seeds, purpose)
+    except SeedRangeError as e:
+        raise SuiteError(f"suite {suite}: {e}") from None
     episodes = []
     for s in seeds:
         try:
@@ -175,7 +190,7 @@ def _family_manifest(suite: str, seeds: list[int]) -> SuiteManifest:
             raise SuiteError(f"suite {suite}: seed {s}: {e}") from None
         episodes.append(episode_of(f"{fam}_{int(s):04d}", f"{fam}:{int(s)}", sc))
     return SuiteManifest(suite=suite, source=f"generator family {fam}, seeds {format_seeds(seeds)}",
-                         episodes=tuple(episodes))
+                         episodes=tuple(episodes), generator_version=GENERATOR_VERSION, purpose=purpose)
 
 
 def _folder_manifest(folder: Path) -> SuiteManifest:
@@ -253,7 +268,8 @@ def select_episodes(manifest: SuiteManifest, n: int | None = None) -> list[Episo
 # (De)serialisation.
 
 def manifest_to_json(m: SuiteManifest) -> str:
-    doc = dict(format=m.format, suite=m.suite, source=m.source,
+    doc = dict(format=m.format, suite=m.suite, source=m.source, generator_version=m.generator_version,
+               purpose=m.purpose,
                episodes=[dict(episode_id=e.episode_id, scenario=e.scenario, start_xy=list(e.start_xy),
                               start_yaw_deg=e.start_yaw_deg, target=e.target, instruction=e.instruction,
                               max_steps=e.max_steps, scene_sha=e.scene_sha) for e in m.episodes])
@@ -271,17 +287,25 @@ def manifest_from_json(text: str, file: str = "<string>") -> SuiteManifest:
         raise SuiteError(f"{file}: not valid JSON: {e}") from None
     if not isinstance(doc, dict):
         raise SuiteError(f"{file}: a manifest must be a JSON object")
-    if doc.get("format") != MANIFEST_FORMAT:
-        raise SuiteError(f"{file}: format: expected {MANIFEST_FORMAT} (got {doc.get('format')!r})")
+    fmt = doc.get("format")
+    if fmt not in (1, MANIFEST_FORMAT) or isinstance(fmt, bool):
+        raise SuiteError(f"{file}: format: expected {MANIFEST_FORMAT} (or the older 1; got {fmt!r})")
     for key in ("suite", "source"):
         if not isinstance(doc.get(key), str) or not doc[key]:
             raise SuiteError(f"{file}: {key}: expected a non-empty string (got {doc.get(key)!r})")
     eps = doc.get("episodes")
     if not isinstance(eps, list) or not eps:
         raise SuiteError(f"{file}: episodes: expected a non-empty list")
-    unknown = set(doc) - {"format", "suite", "source", "episodes"}
+    known = {"format", "suite", "source", "episodes"} | ({"generator_version", "purpose"} if fmt >= 2 else set())
+    unknown = set(doc) - known
     if unknown:
         raise SuiteError(f"{file}: unknown keys {sorted(unknown)}")
+    version, purpose = doc.get("generator_version"), doc.get("purpose")
+    if fmt >= 2:
+        if version is not None and not (isinstance(version, int) and not isinstance(version, bool) and version >= 1):
+            raise SuiteError(f"{file}: generator_version: expected a positive integer or null (got {version!r})")
+        if purpose is not None and purpose not in _purposes():
+            raise SuiteError(f"{file}: purpose: expected one of {', '.join(_purposes())} or null (got {purpose!r})")
     episodes = []
     for i, e in enumerate(eps):
         where = f"{file}: episodes[{i}]"
@@ -317,7 +341,32 @@ def manifest_from_json(text: str, file: str = "<string>") -> SuiteManifest:
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise SuiteError(f"{file}: episodes: duplicate episode_id {dup}")
-    return SuiteManifest(suite=doc["suite"], source=doc["source"], episodes=tuple(episodes))
+    if fmt == 1:  # written before versions were recorded: generated episodes are generator version 1
+        version = 1 if any(_is_generated(e.scenario) for e in episodes) else None
+    return SuiteManifest(suite=doc["suite"], source=doc["source"], episodes=tuple(episodes), format=MANIFEST_FORMAT,
+                         generator_version=version, purpose=purpose)
+
+
+def _purposes() -> tuple[str, ...]:
+    from scenes.seeds import PURPOSES
+
+    return tuple(PURPOSES)
+
+
+def _is_generated(scenario: str) -> bool:
+    """A "FAMILY:SEED" episode of the procedural generator."""
+    fam, sep, seed = scenario.partition(":")
+    return bool(sep) and fam in set(SUITES.values()) and seed.isdigit()
+
+
+def version_mismatch(m: SuiteManifest) -> str | None:
+    """Why the manifest's generated episodes are not this checkout's (None: they are, or it has none)."""
+    from scenes.generator import GENERATOR_VERSION
+
+    if m.generator_version is None or m.generator_version == GENERATOR_VERSION:
+        return None
+    return (f"the manifest was made by scene generator version {m.generator_version}, this checkout's generator "
+            f"is version {GENERATOR_VERSION} (its scenes differ)")
 
 
 def _is_num(v) -> bool:
@@ -342,15 +391,17 @@ def load_manifest(path: Path) -> SuiteManifest:
 
 
 def resolve_manifest(out_dir: Path, suite: str | None, seeds=None, *, manifest_path: Path | None = None,
-                     resume: bool = False) -> tuple[SuiteManifest, str]:
+                     resume: bool = False, purpose: str = "evaluation") -> tuple[SuiteManifest, str]:
     """The manifest a run uses, written to OUT/manifest.json if it is not there yet.
 
     - ``manifest_path`` given: that manifest (copied to OUT/manifest.json; an existing, different
       OUT/manifest.json is an error).
     - OUT/manifest.json exists and matches the request (same suite; with ``seeds``, every requested
       episode in it): reused as is, so every variant run into OUT sees the same episodes.
-    - otherwise built from (suite, seeds) and written. A mismatching OUT/manifest.json is an error
-      with ``resume`` (the results there refer to it) and is replaced without.
+    - otherwise built from (suite, seeds) and written. A mismatching OUT/manifest.json (another
+      suite, missing seeds, another generator version or seed purpose) is an error with ``resume``
+      (the results there refer to it) and is replaced without. A given ``manifest_path`` of another
+      generator version is always an error (its scenes cannot be regenerated here).
 
     Returns (manifest, what was done: "given" | "reused" | "built" | "replaced").
     """
@@ -358,6 +409,10 @@ def resolve_manifest(out_dir: Path, suite: str | None, seeds=None, *, manifest_p
     here = out_dir / "manifest.json"
     if manifest_path is not None:
         m = load_manifest(manifest_path)
+        why = version_mismatch(m)
+        if why:
+            raise SuiteError(f"--manifest {manifest_path}: {why}; use a new --out and build the manifest "
+                             "afresh (--suite), or run it with the code of that version")
         if suite and suite != m.suite and not (Path(suite).is_dir() and Path(suite).resolve().name == m.suite):
             raise SuiteError(f"--manifest {manifest_path} is for suite {m.suite!r}, not {suite!r}")
         if here.exists() and Path(manifest_path).resolve() != here.resolve():
@@ -369,28 +424,38 @@ def resolve_manifest(out_dir: Path, suite: str | None, seeds=None, *, manifest_p
         return m, "given"
     if suite is None:
         if here.exists():
-            return load_manifest(here), "reused"
+            old = load_manifest(here)
+            why = version_mismatch(old)
+            if why:
+                raise SuiteError(f"{here}: {why}; use a new --out, or give --suite (without --resume) to "
+                                 "regenerate the manifest")
+            return old, "reused"
         raise SuiteError("no --suite given and no manifest.json in the output folder")
     if here.exists():
         old = load_manifest(here)
-        why = _mismatch(old, suite, seeds)
+        why = _mismatch(old, suite, seeds, purpose)
         if why is None:
             return old, "reused"
         if resume:
-            raise SuiteError(f"{here}: {why}; the results there were run on it. Use another --out, "
-                             "or drop --resume to start afresh")
-    m = build_manifest(suite, seeds)
+            raise SuiteError(f"{here}: {why}; the results there were run on it. Use a new --out, "
+                             "or drop --resume to regenerate the manifest and start afresh")
+    m = build_manifest(suite, seeds, purpose)
     existed = here.exists()
     write_manifest(m, here)
     return m, "replaced" if existed else "built"
 
 
-def _mismatch(m: SuiteManifest, suite: str, seeds) -> str | None:
+def _mismatch(m: SuiteManifest, suite: str, seeds, purpose: str = "evaluation") -> str | None:
     name = Path(suite).resolve().name if Path(suite).is_dir() and suite not in SUITES else suite
     if suite.startswith(HM3D_PREFIX):
         name = "hm3d"
     if m.suite != name:
         return f"the manifest is for suite {m.suite!r}, not {name!r}"
+    why = version_mismatch(m)
+    if why:
+        return why
+    if suite in SUITES and m.purpose is not None and m.purpose != purpose:
+        return f"the manifest's seeds are for {m.purpose}, not {purpose}"
     if seeds is not None and suite in SUITES:
         fam = SUITES[suite]
         have = {e.episode_id for e in m.episodes}

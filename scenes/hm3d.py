@@ -90,7 +90,7 @@ from scipy import ndimage
 
 from scenes import categories
 from scenes.geometry import Primitive, obj_text, pose_xyz_yaw
-from scenes.grid import GROUND_CLEARANCE, NavGrid, make_spec
+from scenes.grid import GROUND_CLEARANCE, NavGrid, ground_truth_radius, make_spec
 from scenes.mesh import LabelledMesh
 from scenes.scenario import (
     BLOCKING_HEIGHT,
@@ -924,7 +924,7 @@ def sample_triangles(tri: np.ndarray, step: float, max_div: int = 400) -> tuple[
 
 
 def hm3d_nav_grid(scenario: Scenario, mesh: LabelledMesh, *, floor_z: float = 0.0,
-                  robot_radius: float = 0.35, resolution: float = 0.05,
+                  robot_radius: float | None = None, resolution: float = 0.05,
                   body_height: float = BLOCKING_HEIGHT, clearance: float = GROUND_CLEARANCE,
                   floor_tolerance: float = 0.10, floor_normal_min: float = 0.85,
                   margin: float = 0.5) -> NavGrid:
@@ -934,9 +934,12 @@ def hm3d_nav_grid(scenario: Scenario, mesh: LabelledMesh, *, floor_z: float = 0.
     floor-like triangle (``|n_z| >= floor_normal_min``) within ``floor_tolerance`` of ``floor_z``; its
     local floor is the highest such sample. A floor cell is *blocked* if any sample lies between
     ``clearance`` and ``body_height`` above its local floor (the space under a table top stays
-    free). Navigable = floor and farther than ``robot_radius`` from every non-floor or blocked cell.
-    There are no hazards. Other storeys are ignored.
+    free). Navigable = floor and farther than ``robot_radius`` (None: ``scenes.grid.ground_truth_radius``,
+    the Go2 footprint's circumscribed radius) from every non-floor or blocked cell centre (a
+    distance transform: a mesh has no primitive footprints to measure exactly, so clearance may be
+    up to about half a cell less than the radius). There are no hazards. Other storeys are ignored.
     """
+    robot_radius = ground_truth_radius() if robot_radius is None else float(robot_radius)
     spec = make_spec(scenario, resolution, margin)
     rows, cols = spec.shape
     V, T = np.asarray(mesh.vertices, float), np.asarray(mesh.triangles, np.int64)

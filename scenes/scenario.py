@@ -132,6 +132,12 @@ class Scenario:
     def source_path(self) -> Path | None:
         return getattr(self, "_source_path", None)
 
+    @property
+    def generator(self):
+        """``scenes.generator.GeneratorInfo`` (family, seed, version, ...) of a generated scene,
+        None for one loaded from a file (not part of the file; lost by copies)."""
+        return getattr(self, "_generator", None)
+
 
 # --------------------------------------------------------------------------------------------
 # Structural pass: raw YAML vs. dataclass type hints, with key paths.

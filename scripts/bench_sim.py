@@ -136,7 +136,7 @@ def bench_simulation(*, repeats: int = 3, sim_seconds: float = 10.0,
     """Runs the benchmarks (see the module docstring); returns one row per measurement."""
     sc = apartment_scenario() if scenario is None else scenario
     params = load_go2_params()
-    gt = GroundTruth.build(sc, build_nav_grid(sc, robot_radius=params.planning_radius))
+    gt = GroundTruth.build(sc, build_nav_grid(sc))
     base = dict(scene=sc.name, objects=len(sc.objects), rooms=len(sc.rooms), repeats=repeats)
     rows = []
 

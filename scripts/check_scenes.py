@@ -4,7 +4,11 @@
 For each family and seed (default: seeds 0-49 of every family) this generates the scene and
 re-checks it with code that shares nothing with the generator's placement rules: it reads only
 the resulting Scenario, the shared geometry / grid / ray-casting modules and the Go2 camera
-parameters. Prints one line per failure, a per-family table and timings; exits 1 on any failure.
+parameters. ``footprint_path`` is an independent grid check of the robot's footprint (its own
+exact clearance field, lattice and flood fill; not scenes/grid.py): a disc of the Go2 footprint's
+circumscribed radius reaches the success region from the start. Prints one line per failure, a
+per-family table (with the generator's attempts and the candidates it rejected as unreachable at
+the footprint) and timings; exits 1 on any failure.
 
     python scripts/check_scenes.py                      # all 150 scenes
     python scripts/check_scenes.py --families occlusion --seeds 0-9 -v
@@ -19,10 +23,12 @@ import sys
 import time
 
 import numpy as np
+from scipy import ndimage
 
 from scenes.ground_truth import GroundTruth
 from scenes import categories
 from scenes.generator import FAMILIES, generate
+from scenes.generator.checks import FOOTPRINT_UNREACHABLE
 from scenes.geometry import PIT_DEPTH, pose_xyz_yaw, scene_primitives
 from scenes.grid import build_nav_grid
 from scenes.mesh import SceneRaycaster, scenario_mesh
@@ -42,7 +48,7 @@ BACK_X = {"bed", "toilet"}  # scenes/geometry.py: headboard / tank at -x
 
 CHECKS = ("valid", "deterministic", "rooms", "outer_walls", "doors", "rooms_reachable", "objects_inside",
           "no_overlap", "doorways_clear", "sizes", "backs_to_wall", "target", "start", "solvable",
-          "target_hidden", "target_distance", "hazard_hidden_near_path")
+          "footprint_path", "target_hidden", "target_distance", "hazard_hidden_near_path")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -249,6 +255,101 @@ def steepest_descent_path(gt: GroundTruth, xy) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
+# Independent footprint check: its own exact clearance field (walls from the scenario's wall
+# list, object parts from the scene primitives the simulator collides with, hazards from the
+# scenario), a 2 cm lattice and a 4-connected flood fill: no code of scenes/grid.py,
+# scenes/ground_truth.py or the generator.
+
+FOOTPRINT_LATTICE = 0.02  # m, lattice spacing of the footprint check
+BODY_BAND = (0.03, 0.40)  # m, z range of the Go2's collision box (models/go2/go2.sdf)
+
+
+def _dist_rect(X, Y, cx, cy, hx, hy, yaw):
+    c, s = math.cos(yaw), math.sin(yaw)
+    lx, ly = c * (X - cx) + s * (Y - cy), -s * (X - cx) + c * (Y - cy)
+    return np.hypot(np.maximum(np.abs(lx) - hx, 0.0), np.maximum(np.abs(ly) - hy, 0.0))
+
+
+def footprint_obstacles(sc: Scenario) -> list[tuple]:
+    """("rect", cx, cy, hx, hy, yaw) / ("disc", cx, cy, r) of everything the robot's body may not
+    overlap: walls, object parts reaching into BODY_BAND, pits and clutter."""
+    out = []
+    for w in sc.walls:
+        L = math.hypot(w.end[0] - w.start[0], w.end[1] - w.start[1])
+        out.append(("rect", (w.start[0] + w.end[0]) / 2, (w.start[1] + w.end[1]) / 2, (L + w.thickness) / 2,
+                    w.thickness / 2, math.atan2(w.end[1] - w.start[1], w.end[0] - w.start[0])))
+    for p in scene_primitives(sc):
+        if p.instance < 0:
+            continue  # structure (walls, floor) and hazards are taken from the scenario itself
+        zc = float(p.X_WG[2, 3])
+        half = {"box": lambda: p.size[2] / 2, "cylinder": lambda: p.size[1] / 2}.get(p.shape, lambda: p.size[0])()
+        lo, hi = (zc, zc + p.size[2]) if p.shape == "mesh" else (zc - half, zc + half)
+        if hi < BODY_BAND[0] or lo > BODY_BAND[1]:
+            continue
+        c = p.X_WG[:2, 3]
+        if p.shape in ("box", "mesh"):
+            out.append(("rect", c[0], c[1], p.size[0] / 2, p.size[1] / 2, math.atan2(p.X_WG[1, 0], p.X_WG[0, 0])))
+        else:
+            out.append(("disc", c[0], c[1], p.size[0]))
+    for h in sc.hazards:
+        out.append(("rect", h.center[0], h.center[1], h.size[0] / 2, h.size[1] / 2, 0.0))
+    return out
+
+
+def footprint_path(sc: Scenario, radius: float, h: float = FOOTPRINT_LATTICE) -> dict:
+    """Whether a disc of ``radius`` (the footprint's circumscribed radius: the box may turn
+    anywhere) can move from the start to the success region without overlapping an obstacle.
+
+    Lattice points with exact clearance >= radius are free; free points are joined 4-connected
+    (between two free points 2 cm apart the clearance dips by < 0.2 mm, at a corner only); the
+    start joins the free lattice points of its cell. Returns {ok, start_clearance, why}."""
+    (x0, y0), (x1, y1) = sc.floor_rect()
+    xs, ys = np.arange(x0 + h / 2, x1, h), np.arange(y0 + h / 2, y1, h)
+    X, Y = np.meshgrid(xs, ys)
+    cap = radius + 0.1
+    clear = np.minimum(np.minimum(X - x0, x1 - X), np.minimum(Y - y0, y1 - Y))
+    clear = np.minimum(clear, cap)
+    obstacles = footprint_obstacles(sc)
+    for ob in obstacles:
+        ext = (math.hypot(ob[3], ob[4]) if ob[0] == "rect" else ob[3]) + cap
+        j0, j1 = max(int((ob[1] - ext - x0) / h), 0), min(int((ob[1] + ext - x0) / h) + 2, len(xs))
+        i0, i1 = max(int((ob[2] - ext - y0) / h), 0), min(int((ob[2] + ext - y0) / h) + 2, len(ys))
+        if j1 <= j0 or i1 <= i0:
+            continue
+        Xs, Ys = X[i0:i1, j0:j1], Y[i0:i1, j0:j1]
+        d = (_dist_rect(Xs, Ys, *ob[1:]) if ob[0] == "rect"
+             else np.maximum(np.hypot(Xs - ob[1], Ys - ob[2]) - ob[3], 0.0))
+        clear[i0:i1, j0:j1] = np.minimum(clear[i0:i1, j0:j1], d)
+    sx, sy = sc.start.xy
+    start_clear = min(sx - x0, x1 - sx, sy - y0, y1 - sy, cap)
+    for ob in obstacles:
+        d = (_dist_rect(np.array(sx), np.array(sy), *ob[1:]) if ob[0] == "rect"
+             else max(math.hypot(sx - ob[1], sy - ob[2]) - ob[3], 0.0))
+        start_clear = min(start_clear, float(d))
+    out = dict(ok=False, start_clearance=start_clear, why="")
+    if start_clear < radius:
+        out["why"] = f"start clearance {start_clear:.3f} m < {radius:.3f} m"
+        return out
+    free = clear >= radius
+    labels, _ = ndimage.label(free)
+    j, i = int((sx - xs[0]) // h), int((sy - ys[0]) // h)
+    nb = labels[max(i, 0):i + 2, max(j, 0):j + 2]
+    comps = set(nb[nb > 0].ravel().tolist())
+    if not comps:
+        out["why"] = "no free lattice point next to the start"
+        return out
+    succ = np.zeros(X.shape, bool)
+    for o in sc.objects:
+        if categories.canonical_name(o.category) == sc.target_category.name:
+            succ |= _dist_rect(X, Y, o.center[0], o.center[1], o.size[0] / 2, o.size[1] / 2,
+                               math.radians(o.yaw_deg)) <= sc.success_distance
+    out["ok"] = bool((np.isin(labels, list(comps)) & succ).any())
+    if not out["ok"]:
+        out["why"] = f"no path at {radius:.3f} m to the success region"
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
 
 def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
     """Returns (failed check names with reasons, info). Does not re-generate the scene."""
@@ -374,6 +475,10 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
         fail("solvable", "success region unreachable")
     elif geo <= 0:
         fail("start", "start inside the success region")
+    fp = footprint_path(sc, load_go2_params().footprint.circumscribed_radius)
+    info["start_clearance_m"] = fp["start_clearance"]
+    if not fp["ok"]:
+        fail("footprint_path", fp["why"])
     rc = None
     if family != "apartment":
         if not GEODESIC_RANGE[0] <= geo <= GEODESIC_RANGE[1]:
@@ -446,6 +551,7 @@ def main(argv=None) -> int:
     rows = []
     for fam in families:
         gen_t, all_t, gen_cpu, fails_by_check = [], [], [], {c: 0 for c in CHECKS}
+        attempts, fp_rejected, fp_rejected_seeds = 0, 0, 0
         prev_text = None
         n_bad = 0
         for seed in seeds:
@@ -453,6 +559,11 @@ def main(argv=None) -> int:
             sc = generate(fam, seed)
             t1, c1 = time.perf_counter(), time.process_time()
             gen_cpu.append(c1 - c0)
+            if sc.generator is not None:
+                attempts += sc.generator.attempts
+                k = sc.generator.rejected_for(FOOTPRINT_UNREACHABLE)
+                fp_rejected += k
+                fp_rejected_seeds += k > 0
             fails, info = check_scene(fam, seed, sc)
             t2 = time.perf_counter()
             gen_t.append(t1 - t0)
@@ -474,14 +585,19 @@ def main(argv=None) -> int:
                       f"gen={t1 - t0:.2f}s check={t2 - t1:.2f}s {extra}")
         total_fail += n_bad
         rows.append((fam, len(seeds), n_bad, np.median(gen_t), np.percentile(gen_t, 90), max(gen_t),
-                     np.median(all_t), np.percentile(all_t, 90), fails_by_check, np.median(gen_cpu)))
+                     np.median(all_t), np.percentile(all_t, 90), fails_by_check, np.median(gen_cpu),
+                     attempts, fp_rejected, fp_rejected_seeds))
     print()
     print("wall-clock seconds per scene: generation alone, and generation + the checks above "
           "(the determinism re-run is not timed); cpu = process time of generation")
     print(f"{'family':<14}{'scenes':>7}{'failed':>7}{'gen med':>9}{'gen p90':>9}{'gen max':>9}"
-          f"{'+chk med':>10}{'+chk p90':>10}{'cpu med':>9}")
-    for fam, n, bad, gm, g9, gx, am, a9, _, cm in rows:
-        print(f"{fam:<14}{n:>7}{bad:>7}{gm:>8.2f}s{g9:>8.2f}s{gx:>8.2f}s{am:>9.2f}s{a9:>9.2f}s{cm:>8.2f}s")
+          f"{'+chk med':>10}{'+chk p90':>10}{'cpu med':>9}{'attempts':>10}{'fp-rej':>8}{'(seeds)':>8}")
+    for fam, n, bad, gm, g9, gx, am, a9, _, cm, att, fpr, fps in rows:
+        print(f"{fam:<14}{n:>7}{bad:>7}{gm:>8.2f}s{g9:>8.2f}s{gx:>8.2f}s{am:>9.2f}s{a9:>9.2f}s{cm:>8.2f}s"
+              f"{att:>10}{fpr:>8}{fps:>8}")
+    print("attempts = candidate scenes drawn (accepted ones included); fp-rej = candidates the generator "
+          f"rejected as unreachable at the footprint (radius {load_go2_params().footprint.circumscribed_radius:.3f} m), "
+          "(seeds) = seeds with at least one")
     print()
     print("failures per check: " + ", ".join(
         f"{c}={sum(r[8][c] for r in rows)}" for c in CHECKS))

@@ -7,7 +7,8 @@
     python scripts/evaluate.py --suite objectnav --executor ray --ray-address auto --out out/objectnav
 
 Suites (evaluation/suites.py): objectnav (= apartment), occlusion, unknown_risk (seeds 0-49, or
---seeds), a folder of scenario files, or hm3d:EPISODES.json.gz (with --hm3d-scenes). The episode list
+--seeds within the range of --purpose, scenes/seeds.py: evaluation 0-999 by default, calibration
+5000-5999, training 10000 and up), a folder of scenario files, or hm3d:EPISODES.json.gz (with --hm3d-scenes). The episode list
 is written once to DIR/manifest.json (or taken from --manifest) and reused by every later run
 into DIR, so every variant sees the same episodes; --episodes N runs the first N.
 
@@ -172,7 +173,7 @@ def _episodes_from_seeds(args):
     from evaluation.suites import build_manifest
 
     seeds = parse_seeds(args.seeds) if getattr(args, "seeds", None) else None
-    m = build_manifest(args.suite, seeds)
+    m = build_manifest(args.suite, seeds, getattr(args, "purpose", "evaluation"))
     return select_episodes(m, getattr(args, "episodes", None))
 
 
@@ -237,6 +238,9 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--suite", default=None, help=f"{', '.join(SUITES)}, a folder of scenario files, or "
                     f"{HM3D_PREFIX}EPISODES.json.gz (not needed with --manifest)")
     ap.add_argument("--seeds", default=None, help="seed list of a named suite, e.g. 0-49 (default: the suite's 50)")
+    ap.add_argument("--purpose", default="evaluation", choices=("evaluation", "calibration", "training"),
+                    help="the seed range --seeds must lie in (scenes/seeds.py): evaluation 0-999, calibration "
+                    "5000-5999, training 10000 and up")
     ap.add_argument("--episodes", type=int, default=None, help="run the first N episodes of the suite")
     ap.add_argument("--manifest", default=None, help="use this suite manifest (copied to DIR/manifest.json)")
     ap.add_argument("--manifest-only", action="store_true", help="write DIR/manifest.json and exit")
@@ -299,10 +303,12 @@ def run(args) -> int:
     _check_args(args)
     out = Path(args.out)
     seeds = parse_seeds(args.seeds) if args.seeds else None
-    manifest, how = resolve_manifest(out, args.suite, seeds, manifest_path=Path(args.manifest) if args.manifest else None,
+    manifest, how = resolve_manifest(out, args.suite, seeds, purpose=args.purpose,
+                                     manifest_path=Path(args.manifest) if args.manifest else None,
                                      resume=args.resume)
+    version = f", scene generator version {manifest.generator_version}" if manifest.generator_version else ""
     print(f"manifest {out / 'manifest.json'} ({how}): suite {manifest.suite}, {len(manifest.episodes)} episodes, "
-          f"{manifest.source}", flush=True)
+          f"{manifest.source}{version}", flush=True)
     if args.manifest_only:
         return 0
     episodes = manifest_for_seeds(manifest, args.suite or "", seeds)

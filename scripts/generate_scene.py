@@ -28,7 +28,7 @@ def main(argv=None) -> int:
         return 1
     save_scenario(sc, args.out)
     print(f"wrote {args.out}: {sc.name}, target {sc.target}, {len(sc.rooms)} rooms, "
-          f"{len(sc.objects)} objects, {len(sc.hazards)} hazards")
+          f"{len(sc.objects)} objects, {len(sc.hazards)} hazards (scene generator version {sc.generator.version})")
     return 0
 
 

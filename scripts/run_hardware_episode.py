@@ -132,7 +132,7 @@ def run_hardware_episode(args) -> dict:
     wall0 = time.perf_counter()
     scenario = load_scenario(args.scenario)
     go2 = load_go2_params()
-    gt = GroundTruth.build(scenario, build_nav_grid(scenario, robot_radius=go2.planning_radius))
+    gt = GroundTruth.build(scenario, build_nav_grid(scenario))
     work = Path(args.work_dir or tempfile.mkdtemp(prefix="hw_episode_"))
     work.mkdir(parents=True, exist_ok=True)
     gt_path = str(work / "emulator_gt.jsonl")

@@ -140,6 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--meshcat", action="store_true", help="serve Meshcat on localhost, print URL")
     ap.add_argument("--record", metavar="OUT.html", help="write a self-contained Meshcat replay")
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
+    ap.add_argument("--trace", metavar="TRACE.npz", help="write the per-decision trace (evaluation/trace.py; "
+                    "load with evaluation.trace.load_trace)")
     ap.add_argument("--record-data", metavar="DIR", help="record frames, poses and commands (systems/robot/recording.py; "
                     "replay with scripts/replay.py)")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
@@ -177,7 +179,7 @@ def main(argv=None) -> int:
         cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
-                            color_scale=args.color_scale, color_mode=args.color_mode)
+                            color_scale=args.color_scale, color_mode=args.color_mode, trace=bool(args.trace))
         if args.record_data:
             cfg = dataclasses.replace(cfg, record_data=args.record_data,
                                       record_metadata=_recording_metadata(args, world_scenario(scenario), cfg))
@@ -189,6 +191,18 @@ def main(argv=None) -> int:
     except Exception as e:  # noqa: BLE001 - the contract: nothing escapes, errors become results
         traceback.print_exc(file=sys.stderr)
         result = error_result(name, args.variant, f"{type(e).__name__}: {e}", time.perf_counter() - wall0)
+    trace = result.pop("trace", None)
+    if args.trace:
+        if trace is None:
+            print(f"no trace written to {args.trace}: {result.get('trace_error') or 'the episode did not start'}",
+                  file=sys.stderr)
+        else:
+            try:
+                trace.save(args.trace)
+                result["trace"] = str(args.trace)
+            except OSError as e:
+                print(f"cannot write {args.trace}: {e}", file=sys.stderr)
+                result["trace_error"] = str(e)
     print(summary_line(result), flush=True)
     if args.meshcat and sys.stdin.isatty():
         try:

@@ -226,7 +226,7 @@ def test_executed_lookahead_stays_in_known_free_space():
             assert view.free[occ.world_to_cell(la)]  # the look-ahead itself is known free
             seg = np.linspace(pose[:2], la, 100)
             rows, cols = occ.world_to_cell(seg)
-            far = np.linalg.norm(seg - pose[:2], axis=1) > CONFIG.footprint_free_radius
+            far = np.linalg.norm(seg - pose[:2], axis=1) > R + CONFIG.footprint_free_margin
             assert view.free[rows, cols][far].all()  # and so is the segment to it
             seen_truncated |= status.detail == "unknown_ahead"
     assert seen_truncated
@@ -491,12 +491,13 @@ def test_no_map_yet_is_idle_not_a_fault():
 
 
 def test_goal_behind_a_passage_the_coarse_grid_closes_is_reached_on_the_fine_grid():
-    # A 0.85 m gap in a wall: open on the 0.05 m grid (centres >= r + margin from the wall), closed
-    # on the 0.1 m search grid (a coarse cell is blocked if any of its fine cells is). The coarse
-    # search snaps the goal 0.3 m behind the wall back to this side; the fine retry must reach it.
+    # A 0.95 m gap in a wall: open on the 0.05 m grid (one row of centres >= r + margin = 0.433 m
+    # from the wall), closed on the 0.1 m search grid (a coarse cell is blocked if any of its fine
+    # cells is). The coarse search snaps the goal behind the wall back to this side; the fine retry
+    # must reach it. (0.85 m with the 0.35 m radius before issue 13's footprint.)
     cells = np.full((80, 80), FREE, np.uint8)
     cells[:, 40:42] = OCCUPIED
-    cells[30:47, 40:42] = FREE
+    cells[30:49, 40:42] = FREE
     occ = make_map(cells)
     view, _ = make_map_view(occ)
     goal = [2.55, 2.0]

@@ -177,3 +177,20 @@ def test_report_script(results_dir, tmp_path):
     p = subprocess.run([sys.executable, str(ROOT / "scripts/report.py"), str(tmp_path / "nothing")],
                        capture_output=True, text=True, timeout=120)
     assert p.returncode == 2 and "Traceback" not in p.stderr and "results.jsonl" in p.stderr
+
+
+def test_trace_fields_do_not_change_the_report(results_dir, tmp_path):
+    """Lines with a per-episode trace (issue 13 item 7) and old lines without one report alike."""
+    from evaluation.trace import result_trace_path
+
+    write_report(results_dir)
+    plain = (results_dir / "report.md").read_text(), (results_dir / "summary.json").read_text()
+    traced = tmp_path / "traced"
+    traced.mkdir()
+    lines = [dict(r, trace=f"traces/{i}.npz") if i % 2 else r for i, r in enumerate(fixture_results())]
+    lines[3] = dict(lines[3], trace_error="cannot write traces/3.npz: disk full")
+    (traced / "results.jsonl").write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    write_report(traced)
+    assert ((traced / "report.md").read_text(), (traced / "summary.json").read_text()) == plain
+    assert result_trace_path(lines[1], traced) == traced / "traces/1.npz"
+    assert result_trace_path(lines[0], traced) is None

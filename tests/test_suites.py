@@ -152,7 +152,10 @@ def test_folder_suite_and_manifest_start_applied(tmp_path):
 
 @pytest.mark.parametrize("edit, pattern", [
     (lambda d: "{not json", "not valid JSON"),
-    (lambda d: dict(d, format=7), "format: expected 1"),
+    (lambda d: dict(d, format=7), "format: expected 2"),
+    (lambda d: dict(d, generator_version="v2"), "generator_version: expected a positive integer"),
+    (lambda d: dict(d, purpose="tuning"), "purpose: expected one of evaluation"),
+    (lambda d: dict(d, format=1), "unknown keys"),  # format 1 has no generator_version / purpose
     (lambda d: dict(d, episodes=[]), "episodes: expected a non-empty list"),
     (lambda d: dict(d, extra=1), "unknown keys"),
     (lambda d: {**d, "episodes": [{k: v for k, v in d["episodes"][0].items() if k != "target"}]},
@@ -240,7 +243,7 @@ def test_specs_sweep_and_world_models(tmp_path):
     args = ev.make_parser().parse_args(["--suite", "occlusion", "--variants", "full", "--out", str(tmp_path)])
     assert [s.world_model for s in ev.build_specs(args, eps)] == ["layout"]
     args = ev.make_parser().parse_args(["--suite", "occlusion", "--variants", "n1", "--out", str(tmp_path),
-                                        "--sweep", "miss_rate=0,1", "--latency", "measured,fixed:3"])
+                                        "--sweep", "miss_rate=0,1", "--latency", "modelled,fixed:3"])
     specs = ev.build_specs(args, eps)
     assert sorted(s.condition for s in specs) == ["miss_rate=0", "miss_rate=0,latency=fixed:3", "miss_rate=1",
                                                   "miss_rate=1,latency=fixed:3"]
@@ -429,3 +432,40 @@ def test_kill_and_resume_gives_the_same_summary(tmp_path):
     b = json.loads((cut / "summary.json").read_text())
     assert _comparable(a) == _comparable(b)
     assert set(a) == {"no_imagination", "frontier"} and all(math.isfinite(s["spl"]) for s in a.values())
+
+
+# ---- per-episode traces (issue 13 item 7) ------------------------------------------------------
+
+def test_harness_writes_a_trace_per_episode_and_resume_keeps_them(tmp_path):
+    from evaluation.trace import load_trace
+
+    suite = write_folder_suite(tmp_path / "rooms")
+    out = tmp_path / "out"
+    (out / "traces").mkdir(parents=True)
+    (out / "traces" / "stale.npz").write_bytes(b"from an older run")
+    common = ["--suite", str(suite), "--variants", "no_imagination", "--max-steps", "4", "--timeout", "300",
+              "--progress", "lines", "--episodes-per-worker", "2", "--out", str(out)]
+    ev = load_evaluate()
+    assert ev.main(common) == 0
+    assert not (out / "traces" / "stale.npz").exists()  # a fresh run drops the old run's traces
+    lines = read_results(out / "results.jsonl")
+    assert len(lines) == 2 and all("_trace_npz" not in r for r in lines)
+    for r in lines:
+        assert r["trace"].startswith("traces/") and r["trace"].endswith(".npz")
+        tr = load_trace(out / r["trace"])
+        assert len(tr) == r["steps"] == 4 and tr.meta["scenario"] == r["scenario"]
+        assert tr.dist_to_success[-1] == r["dtg_m"]
+    assert sorted(p.name for p in (out / "traces").iterdir()) == sorted(Path(r["trace"]).name for r in lines)
+    assert (out / "report.md").exists()  # the report reads lines with a trace field
+    # Resume: a's result (and trace) is kept untouched; b has no result line, so it is rerun and
+    # its (here: broken) trace file is overwritten.
+    a, b = sorted(lines, key=lambda r: r["episode_id"])
+    a_path, b_path = out / a["trace"], out / b["trace"]
+    a_bytes, a_mtime = a_path.read_bytes(), a_path.stat().st_mtime_ns
+    (out / "results.jsonl").write_text(json.dumps(a) + "\n")
+    b_path.write_bytes(b"torn")
+    assert ev.main(common + ["--resume"]) == 0
+    again = {r["episode_id"]: r for r in read_results(out / "results.jsonl")}
+    assert set(again) == {a["episode_id"], b["episode_id"]} and again[b["episode_id"]]["trace"] == b["trace"]
+    assert a_path.read_bytes() == a_bytes and a_path.stat().st_mtime_ns == a_mtime
+    assert len(load_trace(b_path)) == 4

@@ -1,11 +1,13 @@
 # Unitree Go2 (sport-mode interface) and head-mounted RealSense D435i-like camera.
 # Published figures: standing ~0.70 x 0.31 x 0.40 m, ~15 kg. Loaded into models.go2.params.Go2Params
 # with yaml_load_typed: every key must be a field of that dataclass.
-body_length: 0.70        # m, along x (forward)
-body_width: 0.31         # m
+footprint:               # the collision box of go2.sdf: the one definition of the robot's size
+  length: 0.70           # m, along x (forward)
+  width: 0.31            # m
+# Derived (models/go2/params.py): circumscribed radius = half-diagonal 0.383 m (the disc the box
+# sweeps turning in place; Go2Params.planning_radius), inscribed radius 0.155 m.
 body_height: 0.40        # m, standing height of the whole robot (top of the body)
 mass: 15.0               # kg
-planning_radius: 0.35    # m, r_robot used for inflation and the sampler's d_c
 limits:
   vx_min: -0.5           # m/s
   vx_max: 1.0            # m/s

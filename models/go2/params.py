@@ -71,16 +71,49 @@ class CameraMount:
 
 
 @dataclasses.dataclass(kw_only=True)
+class Footprint:
+    """The Go2's horizontal footprint: the collision box of go2.sdf (centred on the base frame B,
+    x forward). The one definition of the robot's size; every user derives its radius from it
+    (plus a margin named in its own config): the planner's inflation and safety filter, the
+    generator's solvability check, the ground-truth grid and geodesics, the STOP geometry."""
+
+    length: float = 0.70  # m, along x (forward)
+    width: float = 0.31  # m, along y
+
+    @property
+    def circumscribed_radius(self) -> float:
+        """m, half the diagonal: the disc the box sweeps turning in place about B (0.383 m)."""
+        return 0.5 * math.hypot(self.length, self.width)
+
+    @property
+    def inscribed_radius(self) -> float:
+        """m, half the width: the largest disc about B inside the box (0.155 m)."""
+        return 0.5 * min(self.length, self.width)
+
+    def corners(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
+        """(4, 2) world xy of the box's corners for the base at (x, y, yaw), counter-clockwise."""
+        hx, hy = self.length / 2, self.width / 2
+        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        c, s = math.cos(yaw), math.sin(yaw)
+        return local @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+@dataclasses.dataclass(kw_only=True)
 class Go2Params:
-    body_length: float = 0.70  # m
-    body_width: float = 0.31  # m
+    footprint: Footprint = dataclasses.field(default_factory=Footprint)
     body_height: float = 0.40  # m
     mass: float = 15.0  # kg
-    planning_radius: float = 0.35  # m, r_robot
     limits: Go2Limits = dataclasses.field(default_factory=Go2Limits)
     navigation_speed: float = 0.5  # m/s cap used by the navigator
     response_time_constant: float = 0.1  # s, first-order velocity tracking
     camera: CameraMount = dataclasses.field(default_factory=CameraMount)
+
+    @property
+    def planning_radius(self) -> float:
+        """m, r_robot: the disc the local planner inflates by (plus its own margins) and the
+        safety filter checks = the footprint's circumscribed radius, so that the box may turn in
+        place wherever the disc fits (derived, not a go2.yaml key)."""
+        return self.footprint.circumscribed_radius
 
 
 def load_go2_params(path: str | Path = GO2_YAML) -> Go2Params:

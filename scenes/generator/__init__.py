@@ -17,9 +17,23 @@ Families (:data:`FAMILIES`):
 - ``unknown_risk``: an occlusion scene plus a hazard (pit or clutter) that is hidden from the
   start camera behind furniture and lies within 1.5 m of every hazard-free shortest path.
 
-Every scene is solvable on the ground-truth grid. Rejection sampling uses one
-``numpy.random.Generator`` seeded from ``[family_index, seed]``; retries draw from the same
-stream, so a (family, seed) pair always yields the same scenario.
+Every scene is solvable on the ground-truth grid at the Go2's footprint (``scenes.grid``: the
+circumscribed radius of the 0.70 x 0.31 m box, so the robot may turn anywhere on the way): a
+candidate whose success region, a room, or the start's way to the target needs a narrower gap is
+rejected (counted as ``checks.FOOTPRINT_UNREACHABLE``) and the seed retried. Rejection sampling
+uses one ``numpy.random.Generator`` seeded from ``[family_index, seed]``; retries draw from the
+same stream (MAX_ATTEMPTS at most), so a (family, seed) pair always yields the same scenario.
+
+**Versions.** :data:`GENERATOR_VERSION` names the generator's output: any change that alters a
+scene for some (family, seed) is a new version. ``generate`` attaches a :class:`GeneratorInfo`
+(``scenario.generator``: family, seed, version, attempts, rejections) to every scene it returns;
+evaluation manifests record the version beside each scene's hash. History (BUILD_NOTES.md,
+"Footprint and generator versions"):
+
+- 1: the ground-truth grid inflated by 0.35 m (distance transform between cell centres); the
+  results in docs/results/ (up to commit 862b055).
+- 2: the grid at the footprint's circumscribed radius (0.383 m), clearance computed exactly per
+  primitive footprint (issue 13).
 
 All placement rules live in this package and nowhere else: the navigator must never import it
 (evaluation scripts call :func:`generate` and read the resulting scenario files only).
@@ -27,22 +41,43 @@ All placement rules live in this package and nowhere else: the navigator must ne
 
 from __future__ import annotations
 
+import collections
+import dataclasses
+
 import numpy as np
 
+from scenes.generator import checks
 from scenes.generator.apartment import gen_apartment
-from scenes.generator.constants import MAX_ATTEMPTS
+from scenes.generator.constants import MAX_ATTEMPTS, ROBOT_RADIUS
 from scenes.generator.occlusion import gen_occlusion
 from scenes.scenario import Scenario, dump_scenario, parse_scenario
 
 FAMILIES = ("apartment", "occlusion", "unknown_risk")
+GENERATOR_VERSION = 2  # bump whenever a change alters any generated scene (see the history above)
 
 
 class GenerationError(RuntimeError):
     """No scene satisfying the family's constraints was found within MAX_ATTEMPTS."""
 
 
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class GeneratorInfo:
+    """How ``generate`` made a scene (``scenario.generator``; not part of the scenario file)."""
+
+    family: str
+    seed: int
+    version: int  # GENERATOR_VERSION
+    robot_radius: float  # m, the footprint radius the solvability checks used
+    attempts: int  # attempts drawn for this seed, the accepted one included
+    rejected: tuple[tuple[str, int], ...] = ()  # (reason, attempts) counted by checks.reject
+
+    def rejected_for(self, reason: str) -> int:
+        return dict(self.rejected).get(reason, 0)
+
+
 def generate(family: str, seed: int) -> Scenario:
-    """The scenario of a family for a seed (deterministic: same inputs, same scenario)."""
+    """The scenario of a family for a seed (deterministic: same inputs, same scenario), with its
+    :class:`GeneratorInfo` as ``.generator``."""
     if family not in FAMILIES:
         raise ValueError(f"unknown family {family!r}; known: {', '.join(FAMILIES)}")
     seed = int(seed)
@@ -50,16 +85,24 @@ def generate(family: str, seed: int) -> Scenario:
         raise ValueError(f"seed must be >= 0 (got {seed})")
     rng = np.random.default_rng([FAMILIES.index(family), seed])
     name = f"{family}_{seed:04d}"
-    for _ in range(MAX_ATTEMPTS):
-        if family == "apartment":
-            sc = gen_apartment(rng, name)
-        else:
-            sc = gen_occlusion(rng, name, with_hazard=family == "unknown_risk")
-        if sc is None:
-            continue
-        text = dump_scenario(sc)
-        out = parse_scenario(text)  # validates; equal to sc by construction
-        if out != sc:
-            raise AssertionError(f"{name}: scenario does not round-trip")
-        return out
+    counts: collections.Counter = collections.Counter()
+    token = checks._REJECTS.set(counts)
+    try:
+        for attempt in range(1, MAX_ATTEMPTS + 1):
+            if family == "apartment":
+                sc = gen_apartment(rng, name)
+            else:
+                sc = gen_occlusion(rng, name, with_hazard=family == "unknown_risk")
+            if sc is None:
+                continue
+            text = dump_scenario(sc)
+            out = parse_scenario(text)  # validates; equal to sc by construction
+            if out != sc:
+                raise AssertionError(f"{name}: scenario does not round-trip")
+            info = GeneratorInfo(family=family, seed=seed, version=GENERATOR_VERSION, robot_radius=ROBOT_RADIUS,
+                                 attempts=attempt, rejected=tuple(sorted(counts.items())))
+            object.__setattr__(out, "_generator", info)
+            return out
+    finally:
+        checks._REJECTS.reset(token)
     raise GenerationError(f"{name}: no valid scene in {MAX_ATTEMPTS} attempts")

@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 
 from scenes import categories
-from scenes.generator.checks import ground_truth, in_doorway, rooms_reachable, scenario, start_clear, view_open
+from scenes.generator.checks import (FOOTPRINT_UNREACHABLE, ground_truth, in_doorway, reject, rooms_reachable, scenario,
+                                     start_clear, view_open)
 from scenes.generator.constants import START_TRIES
 from scenes.generator.furnish import Furniture, furnish_room
 from scenes.generator.geometry2d import q
@@ -100,7 +101,7 @@ def gen_apartment(rng, name: str) -> Scenario | None:
     sc = scenario(name, target, layout, furn.objects)
     gt = ground_truth(sc)
     if not np.isfinite(gt.dist_to_success).any() or not rooms_reachable(gt, layout.rooms):
-        return None
+        return reject(FOOTPRINT_UNREACHABLE)
     # Start: a reachable navigable cell outside the success region (with margin), in a room that
     # is, more often than not, not the target's.
     centers = gt.grid.spec.cell_centers()
@@ -128,7 +129,7 @@ def gen_apartment(rng, name: str) -> Scenario | None:
     else:
         return None
     if not gt.solvable():
-        return None
+        return reject(FOOTPRINT_UNREACHABLE)
     k = t_idx[int(rng.integers(len(t_idx)))]
     sc.instruction = instruction(rng, target, sc.objects, k, room_of(layout.rooms, sc.objects[k].center))
     return sc

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import collections
+import contextvars
 import dataclasses
 import functools
 import math
@@ -40,6 +42,23 @@ def scenario(name, target, layout: Layout, objects, hazards=(), start=None, inst
                     rooms=[dataclasses.replace(r) for r in layout.rooms],
                     walls=[dataclasses.replace(w) for w in layout.walls],
                     objects=list(objects), hazards=list(hazards))
+
+
+# Rejection counts of the generate() call in progress (reason -> attempts rejected for it).
+_REJECTS: contextvars.ContextVar[collections.Counter | None] = contextvars.ContextVar("rejects", default=None)
+
+# The reason a candidate scene is rejected when its success region, a room or the start's way to the
+# target is unreachable at the robot's footprint (ROBOT_RADIUS): the count issue 13 asks for.
+FOOTPRINT_UNREACHABLE = "footprint_unreachable"
+
+
+def reject(reason: str) -> None:
+    """Counts one rejected attempt for ``reason`` (in the generate() call in progress); returns
+    None, so a family writes ``return reject(...)``."""
+    counts = _REJECTS.get()
+    if counts is not None:
+        counts[reason] += 1
+    return None
 
 
 def ground_truth(sc: Scenario) -> GroundTruth:

@@ -1,5 +1,7 @@
 """Constants of the procedural generator: structure, furniture and visibility."""
 
+from scenes.grid import ground_truth_radius
+
 # ---- structure ------------------------------------------------------------------------------
 WALL_THICKNESS = 0.1  # m (SCENARIO_FORMAT.md default)
 WALL_HEIGHT = 2.5  # m
@@ -7,7 +9,13 @@ MIN_ROOM_SIDE = 2.6  # m, wall centre line to wall centre line
 DOOR_CLEAR_WIDTH = (1.0, 1.2)  # m between the wall faces of a door gap
 DOOR_JAMB_MIN = 0.3  # m of wall between a door opening and a corner / T-junction face
 DOOR_ZONE_DEPTH = 0.9  # m on each side of a door kept free of furniture
-ROBOT_RADIUS = 0.35  # m, the ground-truth grid's inflation (DESIGN.md section 5)
+# m, added to the ground-truth radius (scenes.grid.ground_truth_radius: the Go2 footprint's
+# circumscribed radius, 0.383 m) for the generator's solvability grid, start clearance and hazard
+# placement. 0: the generator accepts exactly the passages the ground truth (the metric) counts,
+# i.e. those the 0.70 x 0.31 m box can use turning anywhere (>= 2 x 0.383 m); a scene whose
+# success region is reachable only through a narrower gap is rejected and the seed retried.
+FOOTPRINT_MARGIN = 0.0
+ROBOT_RADIUS = ground_truth_radius() + FOOTPRINT_MARGIN  # m, derived: do not set by hand
 
 # ---- furniture ------------------------------------------------------------------------------
 WALL_GAP = 0.02  # m between a piece of furniture's back and the wall face

@@ -8,8 +8,8 @@ import math
 import numpy as np
 
 from scenes.generator.apartment import instruction, room_of
-from scenes.generator.checks import (camera_pose, ground_truth, in_doorway, rooms_reachable, scenario, seen,
-                                     start_clear, view_open)
+from scenes.generator.checks import (FOOTPRINT_UNREACHABLE, camera_pose, ground_truth, in_doorway, reject,
+                                     rooms_reachable, scenario, seen, start_clear, view_open)
 from scenes.generator.constants import (EXPOSED_MIN_FRACTION, HIDDEN_MAX_FRACTION, OCC_GEODESIC_RANGE, PLACE_TRIES,
                                         START_OCCLUDER_MIN, START_TRIES, VIS_SAMPLES, WALL_GAP)
 from scenes.generator.furnish import Furniture, furnish_room
@@ -176,6 +176,8 @@ def _choose_occ_start(rng, sc: Scenario, gt: GroundTruth, furn: Furniture, setup
           & (gt.dist_to_success >= OCC_GEODESIC_RANGE[0] + 0.05) & (gt.dist_to_success <= OCC_GEODESIC_RANGE[1] - 0.05))
     cells = np.flatnonzero(ok.ravel())
     if len(cells) == 0:
+        if not (gt.grid.navigable & np.isfinite(gt.dist_to_success) & (gt.dist_to_success > 0)).any():
+            return reject(FOOTPRINT_UNREACHABLE)  # nothing outside the success region reaches it
         return None
     for cell in rng.choice(cells, size=min(START_TRIES, len(cells)), replace=False):
         p = centers.reshape(-1, 2)[cell]
@@ -241,7 +243,7 @@ def gen_occlusion(rng, name: str, with_hazard: bool) -> Scenario | None:
     sc = scenario(name, target, layout, furn.objects)
     gt = ground_truth(sc)
     if not np.isfinite(gt.dist_to_success).any() or not rooms_reachable(gt, layout.rooms):
-        return None
+        return reject(FOOTPRINT_UNREACHABLE)
     mesh = scenario_mesh(sc)
     rc_full = SceneRaycaster(mesh)
     bare = scenario(name, target, layout, [furn.objects[setup.target]])

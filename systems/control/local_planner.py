@@ -32,7 +32,8 @@ One control tick (``local_planner_update``, 20 Hz) goes:
    (straight line to the target, arc of the current twist) stays free.
 5. **Safety filter** (always last): clamp to the Go2 limits and ``navigation_speed``; then
    forward-simulate the command for ``safety_horizon`` (0.5 s) as a constant body twist (exact
-   arcs) and command zero if the 0.35 m footprint disk would enter an OCCUPIED or NEGATIVE cell
+   arcs) and command zero if the footprint's circumscribed disc (``planning_radius``, 0.383 m:
+   it holds the 0.70 x 0.31 m box at every yaw) would enter an OCCUPIED or NEGATIVE cell
    (or a cell outside the map). UNKNOWN cells are *not* hazards here (the robot's surroundings,
    including the ground under it, are often unseen; the look-ahead rule keeps the executed path
    in known free space instead). A footprint that already overlaps a hazard cell may back out

@@ -62,7 +62,7 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     """Look-ahead point on ``path`` reachable by a known-free, inflation-clear straight segment.
 
     Path samples from the robot's projection on: each must be known free (cells within
-    ``footprint_free_radius`` of the robot count as free; the point itself must be FREE) and
+    planning_radius + ``footprint_free_margin`` of the robot count as free; the point itself must be FREE) and
     have exact clearance >= r + m_look (or, for a robot already closer than that, no less than
     the robot's own clearance); the first failing sample ends the candidates. The chord
     robot -> candidate must pass the same test and, beyond that, keep at least
@@ -97,7 +97,7 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     squares = hazard_squares(view, np.vstack([samples, p]), preferred)  # covers the chords too
     clear0 = float(hazard_distance(view, p[None], preferred, squares)[0])
     floor = min(clear_min, clear0) - 1e-9  # hard floor (not deeper than now inside the inflation)
-    fr = config.footprint_free_radius
+    fr = params.planning_radius + config.footprint_free_margin
     d_path = hazard_distance(view, samples, preferred, squares)
     clear = d_path >= floor
     ok = clear & _known(view, samples, p, fr)

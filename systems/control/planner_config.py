@@ -44,10 +44,11 @@ class LocalPlannerConfig:
     # If the downsampled search finds no path, search again at the map resolution (inside the
     # first, smallest ellipse only).
     fine_fallback: bool = True
-    # m, added to Go2Params.planning_radius for the planner's inflation; it covers the grid
-    # discretisation so that the look-ahead test and the hard safety filter (exact 0.35 m disk)
-    # accept every planned path (raised to 0.83 * resolution + 5 mm if smaller; see
-    # clearance_margins).
+    # m, added to Go2Params.planning_radius (the footprint's circumscribed radius, 0.383 m: the
+    # box may turn in place wherever that disc fits) for the planner's inflation; it covers the
+    # grid discretisation so that the look-ahead test and the hard safety filter (exact disc of
+    # planning_radius) accept every planned path (raised to 0.83 * resolution + 5 mm if smaller;
+    # see clearance_margins).
     inflation_margin: float = 0.05
     # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
     # where space allows (room for tracking errors before the safety filter would fire).
@@ -65,9 +66,10 @@ class LocalPlannerConfig:
     lookahead_distance: float = 1.0
     # m, the goal counts as reached within this distance of the base centre.
     goal_tolerance: float = 0.2
-    # m, UNKNOWN cells this close to the base centre count as free for the look-ahead test: the
-    # robot's body stands there. OCCUPIED/NEGATIVE cells are never exempt.
-    footprint_free_radius: float = 0.35
+    # m, added to Go2Params.planning_radius (the footprint's circumscribed radius): UNKNOWN cells
+    # this close to the base centre count as free for the look-ahead test, since the robot's body
+    # stands or has turned there. OCCUPIED/NEGATIVE cells are never exempt.
+    footprint_free_margin: float = 0.0
     # m, a look-ahead cut short by unknown space stops this far (along the path) before it.
     boundary_stop_margin: float = 0.05
     # m, below this distance to the look-ahead point the heading target is not re-aimed.

@@ -136,11 +136,13 @@ def motion_is_safe(view: MapView, pose_xy_yaw, twist: np.ndarray, horizon: float
                    radius: float) -> bool:
     """True unless holding ``twist`` for ``horizon`` s makes the footprint disk of ``radius``
     enter a hazard cell (OCCUPIED, NEGATIVE, outside the map), see ``footprint_ok``. The motion
-    is integrated exactly (arcs) and sampled every resolution / 4 of arc length."""
+    is integrated exactly (arcs) and sampled every resolution / 4 of arc length. ``radius`` is
+    the Go2 footprint's circumscribed radius (``Go2Params.planning_radius``): the disc holds the
+    0.70 x 0.31 m box at every yaw, so a turn in place sweeps nothing outside it."""
     twist = np.asarray(twist, float)
     dist = math.hypot(twist[0], twist[1]) * horizon
     if dist < 1e-9:
-        return True  # rotating in place: a disk footprint sweeps nothing new
+        return True  # rotating in place: the box stays inside its circumscribed disc
     n = min(max(int(math.ceil(dist / (0.25 * view.resolution))), 2), 400)
     pts = rollout_body_twist(pose_xy_yaw, twist, np.linspace(0.0, horizon, n + 1))
     return bool(footprint_ok(view, pts, radius, 0.5 * dist / n).all())

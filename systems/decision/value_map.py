@@ -54,7 +54,9 @@ class ValueMapParams:
     candidate_radius: float = 6.0  # m, candidates within this distance of the robot
     max_candidates: int = 600  # cap (nearest first) to bound the cost of one decision
     # m, clearance (cell centre to obstacle cell centre) for "navigable"; the navigator diagram
-    # sets it to grid_search.reachable_clearance (0.435 m for the Go2): what the planner reaches.
+    # sets it to grid_search.reachable_clearance from the Go2 footprint (0.468 m: circumscribed
+    # radius 0.383 m + the planner's margins): what the planner reaches. The default is for
+    # standalone use (tests, tools) only.
     robot_radius: float = 0.35
     frontier_snap: float = 1.0  # m, frontier centroids snap to a reachable cell this close
     w_act: float = 1.0  # weight of N(m_act) in the sum

@@ -29,8 +29,13 @@ class SelectorParams:
     # target's surface, so this is within success_distance (1.0 m of the footprint) with margin.
     stop_distance: float = 0.9
     # m, target goal: a reachable point this close to the target (with the planner's 0.2 m goal
-    # tolerance the base then ends within stop_distance)
-    target_goal_radius: float = 0.6
+    # tolerance the base then ends within stop_distance). None: derived from the Go2 footprint,
+    # see target_goal_radius_for: the nearest a reachable cell gets to an obstacle (the value map's
+    # clearance: circumscribed radius 0.383 m + the planner's margins = 0.468 m at 0.05 m cells)
+    # plus target_goal_margin (0.598 m); diagrams.navigator sets it from the configured planner.
+    target_goal_radius: float | None = None
+    # m, beyond that nearest reachable clearance (room for the target points' spread).
+    target_goal_margin: float = 0.13
     target_approach_radius: float = 3.0  # m, else the reachable point nearest to the target within this
     # m: standing at that approach goal (within approach_reached_radius), no reachable point gets
     # closer, so STOP if the target points are within this distance. Observed target points lie
@@ -62,6 +67,21 @@ class Decision:
     best_index_obs: int  # argmax m̄
     changed_by_favm: bool
     reason: str
+
+
+def target_goal_radius_for(params: SelectorParams, resolution: float, reachable_clearance: float | None = None) -> float:
+    """The target goal radius (m): ``params.target_goal_radius`` if set, else the reachable clearance
+    (given, or the default planner's on a map of ``resolution``, from the Go2 footprint) plus
+    ``params.target_goal_margin``."""
+    if params.target_goal_radius is not None:
+        return float(params.target_goal_radius)
+    if reachable_clearance is None:
+        from models.go2.params import load_go2_params
+        from systems.control.grid_search import reachable_clearance as clearance_of
+        from systems.control.planner_config import LocalPlannerConfig
+
+        reachable_clearance = clearance_of(load_go2_params().planning_radius, resolution, LocalPlannerConfig())
+    return float(reachable_clearance + params.target_goal_margin)
 
 
 def fuse_affordance(m_bar: np.ndarray, m_fa: np.ndarray | None, beta: float) -> np.ndarray:
@@ -128,7 +148,7 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
             return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
                                 best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
                                 reason="target within stop distance")
-        goal = _nearest_in_mask(reachable, occ, tp, params.target_goal_radius, robot_xy)
+        goal = _nearest_in_mask(reachable, occ, tp, target_goal_radius_for(params, occ.resolution), robot_xy)
         reason = "verified target"
         if goal is None:
             goal = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)

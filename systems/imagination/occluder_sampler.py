@@ -54,7 +54,9 @@ class SamplerParams:
     d_v_max: float = 3.0  # d_v^max, m: maximum lateral arc length
     theta_fwd_deg: float = 45.0  # θ_fwd: forward cone half-angle for candidates (open in paper)
     h_max: float = 1.2  # m, over-the-top lift at η = 0.5 (open in paper)
-    robot_radius: float = 0.35  # r_robot, m (Go2Params.planning_radius)
+    # r_robot of d_c = r + r_robot + δ, m (DESIGN §5: 0.35). The orbit is a camera path for imagination,
+    # never driven, so it keeps the design value rather than the footprint's 0.383 m circumscribed radius.
+    robot_radius: float = 0.35
     # ---- point cloud (open in paper) ----
     pixel_stride: int = 4  # back-project every n-th pixel in u and v (4: 160x120 points at 640x480)
     pixel_offset: float = 0.5  # pixel (i, j) has its centre at (u, v) = (j + off, i + off)

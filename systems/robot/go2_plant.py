@@ -127,8 +127,9 @@ def planar_pose(q: np.ndarray) -> RigidTransform:
 
 
 def go2_sdf_text(params: Go2Params, path=GO2_SDF) -> str:
-    """The Go2 SDF with its `camera` frame moved to ``params.camera.X_BC()`` (go2.yaml is the
-    single source of truth for the mount; the file holds the default mount)."""
+    """The Go2 SDF with its `camera` frame moved to ``params.camera.X_BC()`` and its collision
+    box's length and width set to ``params.footprint`` (go2.yaml is the single source of truth
+    for the mount and the footprint; the file holds the defaults)."""
     tree = ET.parse(str(path))
     frame = tree.getroot().find("./model/frame[@name='camera']")
     if frame is None or frame.find("pose") is None:
@@ -136,6 +137,11 @@ def go2_sdf_text(params: Go2Params, path=GO2_SDF) -> str:
     X_BC = RigidTransform(np.asarray(params.camera.X_BC(), float))
     rpy = RollPitchYaw(X_BC.rotation()).vector()
     frame.find("pose").text = " ".join(f"{x:.17g}" for x in (*X_BC.translation(), *rpy))
+    size = tree.getroot().find("./model/link[@name='base']/collision[@name='body_collision']/geometry/box/size")
+    if size is None:
+        raise ValueError(f"{path}: no <collision name='body_collision'> box on the base link")
+    height = size.text.split()[2]
+    size.text = f"{params.footprint.length:.17g} {params.footprint.width:.17g} {height}"
     return ET.tostring(tree.getroot(), encoding="unicode")
 
 
