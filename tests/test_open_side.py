@@ -2,7 +2,8 @@
 open, `full` with the `oracle` world model sees the cat earlier than `no_imagination`.
 
 Deterministic: the oracle ray-casts the true scene and `fixed:0.1` latency is counted in
-simulated time, so the two step counts are reproducible (measured here: 56 vs 69).
+simulated time, so the two step counts are reproducible (measured here: 54 vs 56 after issue 13's
+event-order and footprint changes; 56 vs 69 before them).
 """
 
 from pathlib import Path
