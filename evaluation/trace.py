@@ -288,40 +288,6 @@ def _json_ready(obj):
 
 
 # ---------------------------------------------------------------------------------------------
-# Ground-truth distance to the success region, vectorised.
-
-def geodesic_to_success_fast(gt, xy) -> float:
-    """``GroundTruth.geodesic_to_success`` (scenes/ground_truth.py) with its 0.5 m snapping window
-    evaluated with numpy instead of a Python double loop (~5 ms -> ~0.1 ms per call). The recorder
-    checks it against the reference on the last row of every episode (see TraceRecorder.finish)."""
-    from scenes.ground_truth import in_success_region
-
-    xy = np.asarray(xy, float)
-    if bool(in_success_region(gt.scenario, xy)):
-        return 0.0
-    spec = gt.grid.spec
-    row, col = spec.world_to_cell(xy)
-    r = int(math.ceil(0.5 / spec.resolution))
-    ii = np.arange(int(row) - r, int(row) + r + 1)
-    jj = np.arange(int(col) - r, int(col) + r + 1)
-    ii = ii[(ii >= 0) & (ii < spec.shape[0])]
-    jj = jj[(jj >= 0) & (jj < spec.shape[1])]
-    if len(ii) == 0 or len(jj) == 0:
-        return math.inf
-    I, J = np.meshgrid(ii, jj, indexing="ij")
-    d = gt.dist_to_success[I, J]
-    ok = np.isfinite(d)
-    if not ok.any():
-        return math.inf
-    centers = spec.cell_to_world(I[ok], J[ok])
-    off = np.linalg.norm(centers - xy, axis=1)
-    near = off <= 0.5
-    if not near.any():
-        return math.inf
-    return float(np.min(d[ok][near] + off[near]))
-
-
-# ---------------------------------------------------------------------------------------------
 # The recorder (used by evaluation.episode.run_episode with EpisodeConfig.trace).
 
 class TraceRecorder:
@@ -384,7 +350,7 @@ class TraceRecorder:
                    goal_x=math.nan, goal_y=math.nan, goal_kind=0, stop=False, spinning=False, decisions=0,
                    planner_status=0, planner_detail=self._code("planner_detail_names", ""),
                    target_seen=False, target_x=math.nan, target_y=math.nan, n_verified=0,
-                   dist_to_success=geodesic_to_success_fast(self._gt, xy), hold=False,
+                   dist_to_success=self._gt.geodesic_to_success(xy), hold=False,
                    collisions=int(ev.collisions), hazard_entries=int(ev.hazard_entries),
                    in_contact=bool(getattr(ev, "contact_names", ())), in_hazard=bool(ev.in_hazard),
                    faults=0, trigger=False, future_new=False, n_imagined=0, n_imagined_cells=0)
@@ -447,17 +413,9 @@ class TraceRecorder:
         return row
 
     def finish(self, meta: dict) -> EpisodeTrace:
-        """The trace so far. Checks the vectorised distance against the reference on the last row
-        (if they ever differ, every row is recomputed with the reference)."""
+        """The trace so far."""
         cols = {k: np.array(v, dtype=COLUMNS[k][0]) if v else np.zeros(0, COLUMNS[k][0]) for k, v in self._rows.items()}
         meta = dict(meta)
-        n = len(cols["t"])
-        if n:
-            xy = np.stack([cols["x"], cols["y"]], 1)
-            ref = float(self._gt.geodesic_to_success(xy[-1]))
-            if not (ref == cols["dist_to_success"][-1] or (math.isinf(ref) and math.isinf(cols["dist_to_success"][-1]))):
-                cols["dist_to_success"] = np.array([self._gt.geodesic_to_success(p) for p in xy], float)
-                meta["dist_to_success_method"] = "reference (fast path disagreed)"
         if self.error:
             meta["recorder_error"] = self.error
         meta.setdefault("imagined_cell_m", IMAGINED_CELL_M)

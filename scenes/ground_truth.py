@@ -108,14 +108,20 @@ class GroundTruth:
         spec = self.grid.spec
         row, col = spec.world_to_cell(xy)
         r = int(math.ceil(0.5 / spec.resolution))
-        best = math.inf
-        for i in range(row - r, row + r + 1):
-            for j in range(col - r, col + r + 1):
-                if 0 <= i < spec.shape[0] and 0 <= j < spec.shape[1] and np.isfinite(self.dist_to_success[i, j]):
-                    off = float(np.linalg.norm(spec.cell_to_world(i, j) - xy))
-                    if off <= 0.5:
-                        best = min(best, self.dist_to_success[i, j] + off)
-        return best
+        ii = np.arange(int(row) - r, int(row) + r + 1)
+        jj = np.arange(int(col) - r, int(col) + r + 1)
+        ii = ii[(ii >= 0) & (ii < spec.shape[0])]
+        jj = jj[(jj >= 0) & (jj < spec.shape[1])]
+        if len(ii) == 0 or len(jj) == 0:
+            return math.inf
+        I, J = np.meshgrid(ii, jj, indexing="ij")
+        d = self.dist_to_success[I, J]
+        ok = np.isfinite(d)
+        if not ok.any():
+            return math.inf
+        off = np.linalg.norm(spec.cell_to_world(I[ok], J[ok]) - xy, axis=1)
+        near = off <= 0.5
+        return float(np.min(d[ok][near] + off[near])) if near.any() else math.inf
 
     def solvable(self) -> bool:
         return math.isfinite(self.geodesic_to_success(self.scenario.start.xy))

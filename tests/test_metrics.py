@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evaluation.metrics import episode_metrics, path_length, spl
-from scenes.ground_truth import GroundTruth, distance_to_footprint, geodesic_field
+from scenes.ground_truth import GroundTruth, distance_to_footprint, geodesic_field, in_success_region
 from scenes import categories
 from scenes.grid import build_nav_grid
 from scenes.scenario import parse_scenario
@@ -108,3 +108,35 @@ objects:
     assert not grid.blocked[r, c]
     r, c = grid.spec.world_to_cell(np.array([5.0 - 0.8 + 0.03, 1.5 - 0.5 + 0.03]))
     assert grid.blocked[r, c]
+
+
+def test_geodesic_to_success_window_equals_the_plain_loop_bit_for_bit():
+    """The vectorised 0.5 m snapping window of GroundTruth.geodesic_to_success (the trace samples it
+    every step) gives exactly what the plain double loop over the window gives."""
+    from pathlib import Path
+
+    from models.go2.params import load_go2_params
+    from scenes.scenario import load_scenario
+
+    def reference(gt, xy):
+        xy = np.asarray(xy, float)
+        if bool(in_success_region(gt.scenario, xy)):
+            return 0.0
+        spec = gt.grid.spec
+        row, col = spec.world_to_cell(xy)
+        r = int(math.ceil(0.5 / spec.resolution))
+        best = math.inf
+        for i in range(row - r, row + r + 1):
+            for j in range(col - r, col + r + 1):
+                if 0 <= i < spec.shape[0] and 0 <= j < spec.shape[1] and np.isfinite(gt.dist_to_success[i, j]):
+                    off = float(np.linalg.norm(spec.cell_to_world(i, j) - xy))
+                    if off <= 0.5:
+                        best = min(best, gt.dist_to_success[i, j] + off)
+        return best
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenes" / "builtin" / "cat_behind_sofa.yaml")
+    gt = GroundTruth.build(sc, build_nav_grid(sc, robot_radius=load_go2_params().planning_radius))
+    lo = np.asarray(gt.grid.spec.origin, float)
+    hi = lo + np.array(gt.grid.spec.shape[::-1]) * gt.grid.spec.resolution
+    for p in np.random.default_rng(0).uniform(lo - 0.3, hi + 0.3, (1000, 2)):
+        assert gt.geodesic_to_success(p) == reference(gt, p), p

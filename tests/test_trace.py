@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from evaluation.episode import EpisodeConfig, run_episode
-from evaluation.trace import (COLUMNS, TRACE_VERSION, EpisodeTrace, TraceError, geodesic_to_success_fast,
+from evaluation.trace import (COLUMNS, TRACE_VERSION, EpisodeTrace, TraceError,
                               load_trace, trace_file_name, trace_from_bytes)
 from scenes.scenario import load_scenario, parse_scenario
 
@@ -175,19 +175,6 @@ def test_trace_file_names_are_safe_and_unique():
     a = trace_file_name("occlusion/occlusion_0003/full/noisy_oracle[miss_rate=0.5,latency=fixed:3]")
     b = trace_file_name("occlusion/occlusion_0003/full/noisy_oracle[miss_rate=0.5,latency=fixed_3]")
     assert a != b and a.endswith(".npz") and "/" not in a and ":" not in a and a.startswith("occlusion.occlusion_0003.full")
-
-
-def test_fast_distance_equals_the_reference():
-    from models.go2.params import load_go2_params
-    from scenes.grid import build_nav_grid
-    from scenes.ground_truth import GroundTruth
-
-    sc = load_scenario(SOFA)
-    gt = GroundTruth.build(sc, build_nav_grid(sc, robot_radius=load_go2_params().planning_radius))
-    lo = np.asarray(gt.grid.spec.origin, float)
-    hi = lo + np.array(gt.grid.spec.shape[::-1]) * gt.grid.spec.resolution
-    for p in np.random.default_rng(0).uniform(lo - 0.3, hi + 0.3, (300, 2)):
-        assert geodesic_to_success_fast(gt, p) == gt.geodesic_to_success(p), p  # bit for bit
 
 
 def test_simulate_cli_writes_a_trace(tmp_path):
