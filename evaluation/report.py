@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.failures import FAILURE_CLASSES, with_failure_classes
 from evaluation.runner import json_safe, latest_results, read_results
 from evaluation.summary import bootstrap_ci, markdown_table, summarize
 
@@ -188,6 +189,17 @@ def sweep_table(summary: dict, suite: str | None = None) -> str:
     return _table(header, rows)
 
 
+def failure_table_md(summary: dict, suite: str | None = None) -> str:
+    """Group x failure class counts (evaluation/failures.py); "" when no line carries a class."""
+    groups = [(k, s) for k, s in summary.items() if (suite is None or s.get("suite") == suite)
+              and s.get("failure_classes")]
+    if not groups:
+        return ""
+    used = [c for c in FAILURE_CLASSES if any(s["failure_classes"].get(c) for _, s in groups)]
+    rows = [[k, str(s["n"])] + [str(s["failure_classes"].get(c, 0)) for c in used] for k, s in groups]
+    return _table(["group", "n"] + used, rows)
+
+
 def all_groups_table(summary: dict) -> str:
     header = ["group", "n", "SR [95 % CI]", "SPL [95 % CI]", "DTG (m)", "collisions/ep", "hazard rate", "trig/ep",
               "lat/trig (s)", "wait ratio", "waypoint change", "wall/ep (s)", "outcomes"]
@@ -291,6 +303,12 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
     for suite in (suites if multi else [None]):
         title = f" — suite `{suite}`" if suite else ""
         lines += [f"## Table 1 style: method × SR / SPL / DTG{title}", "", table1(summary, suite), ""]
+        ft = failure_table_md(summary, suite if multi else None)
+        if ft:
+            lines += [f"## Failure classes{title}", "",
+                      "One class per episode from its result line and trace (evaluation/failures.py: definitions "
+                      "and thresholds fixed before the results; `no_trace` = a timeout of a run without traces).",
+                      "", ft, ""]
         wms = sorted({s["world_model"] for s in summary.values() if s["variant"] in IMAGINATION_VARIANTS
                       and not s["condition"] and (suite is None or s["suite"] == suite)})
         for wm in wms or [None]:
@@ -435,7 +453,7 @@ def write_report(out_dir: Path, *, plots: bool = True, markdown: bool = True) ->
     path = out_dir / "results.jsonl"
     if not path.exists():
         raise FileNotFoundError(f"{path}: no results (run scripts/evaluate.py first)")
-    results = latest_results(read_results(path))
+    results = with_failure_classes(latest_results(read_results(path)), out_dir)
     summary = summarize_results(results)
     written = []
     (out_dir / "summary.json").write_text(json.dumps(json_safe(summary), indent=1) + "\n")

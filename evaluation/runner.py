@@ -455,6 +455,18 @@ def make_executor(name: str = "local", *, workers: int | None = None, timeout_s:
 TRACE_BYTES_KEY = "_trace_npz"  # a worker result's trace (npz bytes), replaced by "trace" in the line
 
 
+def failure_class_of(line: dict, blob: bytes | None) -> str:
+    """evaluation.failures.classify of a result line and its trace bytes (None: no trace)."""
+    from evaluation.failures import classify
+    from evaluation.trace import TraceError, trace_from_bytes
+
+    try:
+        trace = trace_from_bytes(blob) if blob is not None else None
+    except TraceError:
+        trace = None
+    return classify(line, trace)
+
+
 def write_result_trace(out_dir: Path, key: str, blob: bytes | None) -> dict:
     """Writes an episode's trace to DIR/traces/ (atomically; a rerun overwrites it) and returns the
     result-line fields: ``trace`` (the path relative to DIR) or ``trace_error``. Without a trace
@@ -559,6 +571,7 @@ def run_specs(specs: list[EpisodeSpec], out_dir: Path, *, workers: int | None = 
             line = finalize_result(spec, r)
             # The trace is written before the line that points to it.
             line.update(write_result_trace(out_dir, spec.key, blob if isinstance(blob, bytes) else None))
+            line["failure_class"] = failure_class_of(line, blob if isinstance(blob, bytes) else None)
             f.write(json.dumps(line) + "\n")
             f.flush()
             results.append(line)

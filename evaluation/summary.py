@@ -39,8 +39,11 @@ def summarize(results: list[dict]) -> dict:
         trig = [_num(r.get("triggers"), 0.0) for r in rs]
         lat = [_num(r.get("latency_per_trigger_s"), 0.0) for r in rs if _num(r.get("triggers"), 0.0) > 0]
         outcomes = defaultdict(int)
+        failures = defaultdict(int)
         for r in rs:
             outcomes[r.get("outcome", "?")] += 1
+            if r.get("failure_class"):
+                failures[r["failure_class"]] += 1
         out[name] = dict(
             n=len(rs), sr=float(np.mean(succ)), sr_ci95=bootstrap_ci(succ), spl=float(np.mean(spl)),
             spl_ci95=bootstrap_ci(spl), dtg_m=float(np.mean(dtg)) if dtg else float("nan"),
@@ -51,7 +54,7 @@ def summarize(results: list[dict]) -> dict:
             wait_ratio=float(np.mean([_num(r.get("wait_ratio"), 0.0) for r in rs])),
             waypoint_change_rate=float(np.mean([_num(r.get("waypoint_change_rate"), 0.0) for r in rs])),
             wall_time_s=float(np.mean([_num(r.get("wall_time_s"), 0.0) for r in rs])),
-            outcomes=dict(outcomes))
+            outcomes=dict(outcomes), failure_classes=dict(failures))
     return out
 
 
