@@ -20,9 +20,12 @@ entries carry a fixed date).
 File format: a zip of ``.npy`` entries (``np.load`` reads it), one per column of ``COLUMNS`` (one
 row per step), the ragged ``imagined_cells`` (M, 2) int32 / ``imagined_cells_row`` (M,) int32, the
 name tables ``planner_status_names`` / ``planner_detail_names`` / ``goal_kind_names`` (str) that the
-int8 / int16 code columns index, and ``meta`` (a JSON string: format, version, scenario, variant,
-outcome, start pose, target centres, ...). Only evaluation code reads ground truth; the navigator
-never sees a trace.
+int8 / int16 code columns index, the optional end-of-episode snapshot of the observed map
+``final_occupancy`` (R, C) uint8 (the mapper's UNKNOWN / FREE / OCCUPIED / NEGATIVE codes, cropped to
+the explored cells; (0, 0) = not recorded, e.g. traces written before it existed) with
+``final_occupancy_frame`` (origin x, origin y, resolution) of its cell (0, 0), and ``meta`` (a
+JSON string: format, version, scenario, variant, outcome, start pose, target centres, ...). Only
+evaluation code reads ground truth; the navigator never sees a trace.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from systems.control.planner_config import STATUSES as PLANNER_STATUSES
+from systems.types import UNKNOWN
 
 TRACE_FORMAT = "schrodingers-navigator-episode-trace"
 TRACE_VERSION = 1
@@ -80,6 +84,7 @@ COLUMNS = {
     "n_imagined_cells": (np.int32, "xy cells (IMAGINED_CELL_M) the current imagined future covers"),
 }
 _NAME_TABLES = ("goal_kind_names", "planner_status_names", "planner_detail_names")
+_OPTIONAL_ENTRIES = ("final_occupancy", "final_occupancy_frame")  # may be missing (older traces)
 _CODE_TABLE = {"goal_kind": "goal_kind_names", "planner_status": "planner_status_names",
                "planner_detail": "planner_detail_names"}
 
@@ -123,6 +128,12 @@ class EpisodeTrace:
     # future, and the row (step index) at which that future was published.
     imagined_cells: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 2), np.int32))
     imagined_cells_row: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int32))
+    # Optional: the mapper's occupancy at the end of the episode (systems.types UNKNOWN / FREE /
+    # OCCUPIED / NEGATIVE codes), cropped to the explored cells; rows follow y, columns x, and
+    # ``final_occupancy_frame`` = (x, y of cell (0, 0)'s lower-left corner, resolution). Empty (0, 0)
+    # / (0,): not recorded (a trace from before it existed, the scripted demo, a failed snapshot).
+    final_occupancy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 0), np.uint8))
+    final_occupancy_frame: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.float64))
     goal_kind_names: tuple = GOAL_KIND_NAMES
     planner_status_names: tuple = PLANNER_STATUS_NAMES
     planner_detail_names: tuple = PLANNER_DETAIL_NAMES
@@ -175,6 +186,14 @@ class EpisodeTrace:
         if len(rows) and (rows.min() < 0 or rows.max() >= n):
             raise TraceError(f"{where}: imagined_cells_row outside 0..{n - 1}")
         self.imagined_cells, self.imagined_cells_row = cells, rows
+        occ = np.asarray(self.final_occupancy)
+        frame = np.asarray(self.final_occupancy_frame, dtype=np.float64).reshape(-1)
+        if occ.size == 0:
+            occ, frame = np.zeros((0, 0), np.uint8), np.zeros(0, np.float64)
+        elif occ.ndim != 2 or len(frame) != 3 or not np.all(np.isfinite(frame)) or frame[2] <= 0:
+            raise TraceError(f"{where}: final_occupancy has shape {occ.shape} and frame {frame.tolist()}, "
+                             "expected (R, C) and (origin x, origin y, resolution > 0)")
+        self.final_occupancy, self.final_occupancy_frame = occ.astype(np.uint8, copy=False), frame
         if not isinstance(self.meta, dict):
             raise TraceError(f"{where}: meta is not a JSON object")
         return self
@@ -183,6 +202,9 @@ class EpisodeTrace:
         out = {name: np.ascontiguousarray(getattr(self, name), dtype=dt) for name, (dt, _) in COLUMNS.items()}
         out["imagined_cells"] = np.ascontiguousarray(self.imagined_cells, np.int32).reshape(-1, 2)
         out["imagined_cells_row"] = np.ascontiguousarray(self.imagined_cells_row, np.int32).reshape(-1)
+        occ = np.ascontiguousarray(self.final_occupancy, np.uint8)
+        out["final_occupancy"] = occ if occ.size else np.zeros((0, 0), np.uint8)
+        out["final_occupancy_frame"] = np.ascontiguousarray(self.final_occupancy_frame, np.float64).reshape(-1)
         for table in _NAME_TABLES:
             out[table] = np.array(list(getattr(self, table)), dtype=np.str_).reshape(-1)
         meta = dict(self.meta, format=TRACE_FORMAT, version=TRACE_VERSION)
@@ -256,6 +278,9 @@ def _trace_from_npz(src, where: str) -> EpisodeTrace:
     kw = {k: data[k] for k in COLUMNS}
     kw.update(imagined_cells=data["imagined_cells"], imagined_cells_row=data["imagined_cells_row"],
               **{t: tuple(str(s) for s in data[t].reshape(-1)) for t in _NAME_TABLES})
+    for k in _OPTIONAL_ENTRIES:  # absent in traces written before they existed
+        if k in data:
+            kw[k] = data[k]
     return EpisodeTrace(**kw, meta=meta).validate(where)
 
 
@@ -412,8 +437,30 @@ class TraceRecorder:
         row["faults"] = faults
         return row
 
+    def final_occupancy(self) -> tuple[np.ndarray, np.ndarray]:
+        """The mapper's occupancy now (the end of the episode), cropped to its explored cells, and
+        its frame (x0, y0, resolution); empty arrays without a mapper or explored cells."""
+        empty = np.zeros((0, 0), np.uint8), np.zeros(0, np.float64)
+        if self._nav is None or "mapper" not in self._ctx:
+            return empty
+        occ = self._nav["mapper"].GetOutputPort("occupancy").Eval(self._ctx["mapper"])
+        cells = np.asarray(occ.cells)
+        rows, cols = np.nonzero(cells != UNKNOWN)
+        if len(rows) == 0:
+            return empty
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        res = float(occ.resolution)
+        frame = np.array([float(occ.origin[0]) + c0 * res, float(occ.origin[1]) + r0 * res, res], np.float64)
+        return np.ascontiguousarray(cells[r0:r1, c0:c1], np.uint8), frame
+
     def finish(self, meta: dict) -> EpisodeTrace:
-        """The trace so far."""
+        """The trace so far, with the observed map's final snapshot (a failure to take it is
+        recorded in ``meta["final_occupancy_error"]``, never raised)."""
+        try:
+            occ, occ_frame = self.final_occupancy()
+        except Exception as e:  # noqa: BLE001 - the trace must never change the episode
+            occ, occ_frame = np.zeros((0, 0), np.uint8), np.zeros(0, np.float64)
+            meta = dict(meta, final_occupancy_error=f"{type(e).__name__}: {e}")
         cols = {k: np.array(v, dtype=COLUMNS[k][0]) if v else np.zeros(0, COLUMNS[k][0]) for k, v in self._rows.items()}
         meta = dict(meta)
         if self.error:
@@ -422,5 +469,5 @@ class TraceRecorder:
         tables = {t: tuple(sorted(v, key=v.get)) for t, v in self._tables.items()}
         trace = EpisodeTrace(**cols, imagined_cells=np.concatenate(self._cells) if self._cells else np.zeros((0, 2), np.int32),
                              imagined_cells_row=np.concatenate(self._cells_row) if self._cells_row else np.zeros(0, np.int32),
-                             **tables, meta=meta)
+                             final_occupancy=occ, final_occupancy_frame=occ_frame, **tables, meta=meta)
         return trace.validate()

@@ -142,6 +142,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", metavar="RESULT.json", help="write the metrics as JSON")
     ap.add_argument("--trace", metavar="TRACE.npz", help="write the per-decision trace (evaluation/trace.py; "
                     "load with evaluation.trace.load_trace)")
+    ap.add_argument("--trace-png", metavar="FIG.png", help="draw the episode inspector figure from the trace "
+                    "(evaluation/inspect.py; 1600 x 1200 px)")
     ap.add_argument("--record-data", metavar="DIR", help="record frames, poses and commands (systems/robot/recording.py; "
                     "replay with scripts/replay.py)")
     ap.add_argument("--max-steps", type=int, default=None, help="default: the scenario's max_steps")
@@ -179,7 +181,8 @@ def main(argv=None) -> int:
         cfg = EpisodeConfig(variant=variant, max_steps=args.max_steps, width=resolution[0],
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
-                            color_scale=args.color_scale, color_mode=args.color_mode, trace=bool(args.trace))
+                            color_scale=args.color_scale, color_mode=args.color_mode,
+                            trace=bool(args.trace or args.trace_png))
         if args.record_data:
             cfg = dataclasses.replace(cfg, record_data=args.record_data,
                                       record_metadata=_recording_metadata(args, world_scenario(scenario), cfg))
@@ -203,6 +206,17 @@ def main(argv=None) -> int:
             except OSError as e:
                 print(f"cannot write {args.trace}: {e}", file=sys.stderr)
                 result["trace_error"] = str(e)
+    if args.trace_png and trace is not None:
+        try:
+            from evaluation.inspect import inspect_figure  # noqa: PLC0415 (matplotlib only when asked for)
+
+            inspect_figure(scenario, trace, result, args.trace_png)
+            result["trace_png"] = str(args.trace_png)
+        except Exception as e:  # noqa: BLE001 - the figure never changes the episode's result
+            print(f"cannot draw {args.trace_png}: {type(e).__name__}: {e}", file=sys.stderr)
+    elif args.trace_png:
+        print(f"no figure written to {args.trace_png}: {result.get('trace_error') or 'the episode did not start'}",
+              file=sys.stderr)
     print(summary_line(result), flush=True)
     if args.meshcat and sys.stdin.isatty():
         try:
