@@ -82,7 +82,9 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
         history_period=config.navigator.decision_period))
     selector = config.navigator.selector
     selector = dataclasses.replace(selector, target_goal_radius=target_goal_radius_for(selector, config.mapper.grid_resolution,
-                                                                                       clearance))
+                                                                                       clearance),
+                                   approach_clearance=(selector.approach_clearance if selector.approach_clearance is not None
+                                                       else clearance))
     sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(
         dataclasses.replace(config.navigator, selector=selector)))
     planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(config.planner, go2))
@@ -94,6 +96,7 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     builder.Connect(mapper.GetOutputPort("detections"), sel.GetInputPort("detections"))
     builder.Connect(mapper.GetOutputPort("occupancy"), planner.GetInputPort("occupancy"))
     builder.Connect(sel.GetOutputPort("goal"), planner.GetInputPort("goal"))
+    builder.Connect(planner.GetOutputPort("planner_status"), sel.GetInputPort("planner_status"))
     builder.Connect(planner.GetOutputPort("velocity_command"), mux.GetInputPort("planner_command"))
     builder.Connect(sel.GetOutputPort("spin_command"), mux.GetInputPort("spin_command"))
     systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior, go2=go2, name=name,

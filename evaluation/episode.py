@@ -348,6 +348,9 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     out["first_target_sighting_step"] = int(round(t_seen / STEP_S)) if t_seen >= 0 else -1
     out["waypoint_change_rate"] = (status.waypoint_changes / status.favm_decisions) if status.favm_decisions else 0.0
     out["no_candidate_decisions"] = status.no_candidate_decisions
+    # Progress monitor (issue 14): goals it blacklisted, recoveries it ran, dwellings it caught.
+    out["monitor"] = {"blacklisted": int(status.blacklisted), "recoveries": int(status.recoveries),
+                      "dwells": int(status.dwells)}
     faults = {}
     for k, v in dict(getattr(stats, "faults", {})).items():
         if v:

@@ -76,6 +76,10 @@ class InspectError(ValueError):
 # ---------------------------------------------------------------------------------------------
 # Inputs: results folders, keys, scenarios.
 
+# Goal kinds that head for a seen target (waypoint_selector: target, approach points, closest point).
+TARGET_GOAL_KINDS = ("target", "approach", "closest")
+
+
 def load_results(results_dir) -> list[dict]:
     """The latest result line per key of ``DIR/results.jsonl``; InspectError if there is none."""
     d = Path(results_dir)
@@ -404,8 +408,9 @@ def inspect_figure(scenario, trace: EpisodeTrace, result: dict | None = None, ou
 
     goal_rows = _new_goal_rows(trace)
     kinds = np.array(trace.goal_kind_str()) if n else np.array([], str)
-    exp_rows = goal_rows[kinds[goal_rows] != "target"] if len(goal_rows) else goal_rows
-    tgt_rows = goal_rows[kinds[goal_rows] == "target"] if len(goal_rows) else goal_rows
+    targetish = np.isin(kinds, TARGET_GOAL_KINDS)
+    exp_rows = goal_rows[~targetish[goal_rows]] if len(goal_rows) else goal_rows
+    tgt_rows = goal_rows[targetish[goal_rows]] if len(goal_rows) else goal_rows
     if len(goal_rows):
         pick = np.linspace(0, len(goal_rows) - 1, min(MAX_GOAL_LINES, len(goal_rows))).astype(int)
         line_rows = goal_rows[np.unique(pick)]
@@ -603,7 +608,9 @@ def _timeline(ax, ax_ev, trace: EpisodeTrace, step_s: float) -> None:
 
     kinds = np.array(trace.goal_kind_str()) if n else np.array([], str)
     status = np.array(trace.planner_status_str()) if n else np.array([], str)
-    rows = [("goal: explore", kinds == "explore", "#7f7f7f"), ("goal: target", kinds == "target", "#e000e0"),
+    rows = [("goal: explore", kinds == "explore", "#7f7f7f"),
+            ("goal: target", np.isin(kinds, TARGET_GOAL_KINDS), "#e000e0"),
+            ("recovery (monitor)", kinds == "recovery", "#d62728"),
             ("target seen", np.asarray(trace.target_seen, bool), "#e00000"),
             ("trigger", np.asarray(trace.trigger, bool), "#1f5fd0"),
             ("future new", np.asarray(trace.future_new, bool), "#17becf"),

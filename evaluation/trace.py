@@ -49,7 +49,7 @@ TRACE_FORMAT = "schrodingers-navigator-episode-trace"
 TRACE_VERSION = 1
 TRACES_DIR = "traces"  # DIR/traces/<file>.npz next to DIR/results.jsonl
 IMAGINED_CELL_M = 0.1  # m, xy cell size of ``imagined_cells``
-GOAL_KIND_NAMES = ("none", "explore", "target")  # NavigatorStatus.goal_kind (WaypointSelector)
+GOAL_KIND_NAMES = ("none", "explore", "target", "approach", "closest", "recovery")  # NavigatorStatus.goal_kind (WaypointSelector)
 PLANNER_STATUS_NAMES = ("none",) + tuple(PLANNER_STATUSES)  # "none": no planner (scripted demo)
 PLANNER_DETAIL_NAMES = ("",)
 

@@ -209,6 +209,7 @@ STAGES = [
     ("systems.imagination.benchmarks", "bench_imagination"),
     ("systems.imagination.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),
+    ("systems.decision.progress", "bench_progress_monitor"),
     (__name__, "bench_favm"),
     (__name__, "bench_episode"),
     (__name__, "bench_harness"),

@@ -235,6 +235,25 @@ def test_executed_lookahead_stays_in_known_free_space():
     assert np.abs(commands[-1]).max() < 1e-3
 
 
+def test_unseen_cells_beside_the_body_are_a_hole_not_a_boundary():
+    # Issue 14 (occlusion:5013, frontier): the camera never sees the floor right beside the base,
+    # so after the look-around the robot stood in free space with a few unknown cells just ahead
+    # (inside the footprint exemption) and free cells beyond them; counting that gap as the edge of
+    # known space gave blocked/unknown_ahead forever. A gap wholly under the body is a hole.
+    cells = np.full((60, 140), FREE, np.uint8)
+    cells[:, 12:16] = UNKNOWN  # 0.1-0.3 m ahead of the base at x = 0.5, across the whole map
+    occ = make_map(cells)
+    commands, poses, statuses, base = closed_loop(occ, [0.5, 1.5, 0.0], [5.0, 1.5], 200)
+    assert statuses[-1].status == "reached", statuses[-1]
+    assert not any(s.detail == "unknown_ahead" for s in statuses[:20])
+    # The same gap extending beyond the exemption is a boundary: the robot waits at it.
+    cells[:, 12:40] = UNKNOWN
+    commands, poses, statuses, base = closed_loop(make_map(cells), [0.5, 1.5, 0.0], [5.0, 1.5], 100,
+                                                  stop_when_reached=False)
+    assert statuses[-1].status == "blocked" and statuses[-1].detail == "unknown_ahead"
+    assert base.pose[0] < 0.6
+
+
 def test_unreachable_goal_reports_unreachable_and_commands_zero():
     cells = np.full((80, 80), FREE, np.uint8)
     cells[40:44, 40:80] = OCCUPIED  # the goal's room is closed

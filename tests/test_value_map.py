@@ -244,4 +244,6 @@ def test_relaxed_stop_only_at_an_exhausted_approach_goal_within_the_success_boun
                                    params=SelectorParams())
         assert dec.stop == stop, (gap, dec.reason)
         if not stop:
-            assert dec.goal_kind == "target" and dec.goal_xy is not None
+            # An approach point in the unknown space beyond the strip (issue 14), or the nearest
+            # reachable cell.
+            assert dec.goal_kind in ("target", "approach") and dec.goal_xy is not None

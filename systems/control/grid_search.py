@@ -340,15 +340,18 @@ def _search(win: _Window, start: np.ndarray, goal: np.ndarray, cfg: LocalPlanner
         return _Found(None, math.inf, None, "start_outside_map")
     detail = ""
     if blocked[si, sj]:
-        # Start inside the inflation: use the nearest clear coarse cell within start_snap_radius.
-        n = int(math.ceil(cfg.start_snap_radius / win.cell))
+        # Start inside the inflation: use the nearest clear coarse cell within start_snap_radius
+        # (start_escape_radius when there is none: the map grew around a robot standing close to
+        # an obstacle; the way out is short and the safety filter lets it back out).
+        snap = max(cfg.start_snap_radius, cfg.start_escape_radius)
+        n = int(math.ceil(snap / win.cell))
         i0, i1, j0, j1 = max(si - n, 0), min(si + n + 1, Hc), max(sj - n, 0), min(sj + n + 1, Wc)
         ii, jj = np.nonzero(~blocked[i0:i1, j0:j1])
         if len(ii) == 0:
             return _Found(None, math.inf, None, "start_blocked")
         d = np.linalg.norm(win.coarse_centre(ii + i0, jj + j0) - start, axis=1)
         k = int(np.argmin(d))
-        if d[k] > cfg.start_snap_radius:
+        if d[k] > snap:
             return _Found(None, math.inf, None, "start_blocked")
         si, sj = int(ii[k] + i0), int(jj[k] + j0)
         detail = "start_snapped"

@@ -57,6 +57,28 @@ def _tangent_at(path: np.ndarray, s_cum: np.ndarray, s: float) -> float | None:
     return None
 
 
+def _boundary_crossings(strict: np.ndarray, under_body: np.ndarray) -> np.ndarray:
+    """Indices where the path samples go from FREE to not FREE, except a gap of not-FREE samples
+    that lies wholly under the body (within the footprint exemption) with a FREE sample after it:
+    cells beside the base that the camera never sees are a hole in the map, not its boundary."""
+    out = []
+    n = len(strict)
+    i = 0
+    seen_free = False
+    while i < n:
+        if strict[i]:
+            seen_free = True
+            i += 1
+            continue
+        j = i
+        while j < n and not strict[j]:
+            j += 1
+        if seen_free and not (j < n and under_body[i:j].all()):
+            out.append(i)
+        i = j
+    return np.asarray(out, int)
+
+
 def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPlannerConfig,
                      params: Go2Params) -> LookAhead:
     """Look-ahead point on ``path`` reachable by a known-free, inflation-clear straight segment.
@@ -109,7 +131,11 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     # there), short of where the path leaves known free space, so the robot never creeps out.
     strict = _free(view, samples)
     last = n_ok
-    leaving = np.nonzero(~strict & (np.cumsum(strict) > 0))[0]  # free -> not free along the path
+    # free -> not free along the path, beyond the footprint exemption: unknown cells under and
+    # right beside the body (the camera never sees them) are no boundary; counting them stopped
+    # a robot whose own surroundings were a patchwork of free and unseen cells forever
+    # (blocked/unknown_ahead, issue 14).
+    leaving = _boundary_crossings(strict, np.linalg.norm(samples - p, axis=1) <= fr)
     if len(leaving) and leaving[0] <= n_ok:
         last = int(np.searchsorted(s_samples, s_samples[leaving[0]] - config.boundary_stop_margin))
         truncated = truncated or "unknown"

@@ -62,6 +62,10 @@ class LocalPlannerConfig:
     goal_snap_radius: float = 1.0
     # m, a start inside the inflation is connected to the nearest clear cell within this radius.
     start_snap_radius: float = 0.6
+    # m, when no clear cell lies within start_snap_radius (the map grew around a robot standing
+    # close to an obstacle), the start connects to the nearest clear cell within this radius
+    # instead of reporting start_blocked forever (issue 14: never wait forever in `blocked`).
+    start_escape_radius: float = 1.2
     # m, distance along the path of the look-ahead point handed to the tracker.
     lookahead_distance: float = 1.0
     # m, the goal counts as reached within this distance of the base centre.

@@ -20,10 +20,12 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import Context, LeafSystem, State
 
 from scenes import categories
+from systems.control.local_planner import PlannerStatus
 from systems.control.planner_config import NavigationGoal
 from systems.decision.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
 from systems.decision.language_prior import LanguagePrior
-from systems.decision.value_map import (Candidates, ObservationValueMap, ValueMapParams, bin_landmarks,
+from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
+from systems.decision.value_map import (ObservationValueMap, ValueMapParams, bin_landmarks,
                                         imagined_candidates, make_candidates, observation_value_map, reachable_mask,
                                         thin_history, traversable_mask, with_imagined)
 from systems.decision.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
@@ -274,6 +276,9 @@ class NavigatorParams:
     # moves ≤ 0.25 m per 0.5 s step): the decision is skipped (goal held, no STOP) and counted.
     pose_jump_threshold: float = 1.0  # m
     stop_confirm_decisions: int = 2  # STOP only after this many consecutive decisions agree
+    # The progress monitor (issue 14): blacklists goals that are not approached and runs a
+    # recovery (turn, back off) when the robot is stuck; serves every policy.
+    progress: ProgressParams = dataclasses.field(default_factory=ProgressParams)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -297,6 +302,7 @@ class NavigatorState:
     hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
     reached_goals: tuple = ()  # exploration waypoints reached so far (bounded); not chosen again
     first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
+    progress: ProgressState = dataclasses.field(default_factory=ProgressState)
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state on every update. navigator_step is functional
@@ -322,6 +328,10 @@ class NavigatorStatus:
     pose_faults: int = 0
     hold_decisions: int = 0  # decisions the robot held still waiting for imagination (wait mode)
     held_time_s: float = 0.0  # hold_decisions x the decision period: the time actually held
+    # Progress monitor counts: goals blacklisted, recoveries run, dwelling detections.
+    blacklisted: int = 0
+    recoveries: int = 0
+    dwells: int = 0
 
 
 def verified_target_points(detections) -> np.ndarray | None:
@@ -340,11 +350,13 @@ def _frontier_choice(vm: ValueMapOutput, excluded: np.ndarray | None = None) -> 
 
 
 def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput | None, detections,
-                   params: NavigatorParams, time: float, hold: bool = False) -> tuple[NavigatorState, NavigationGoal, bool]:
+                   params: NavigatorParams, time: float, hold: bool = False,
+                   planner: PlannerStatus | None = None) -> tuple[NavigatorState, NavigationGoal, bool]:
     """One decision. Returns (new state, goal for the planner, spin-in-place flag).
 
     With `hold` (waiting for fresh future evidence, the paper's simulation protocol) the robot
-    decelerates and waits; the decision is taken once the evidence is in."""
+    decelerates and waits; the decision is taken once the evidence is in. ``planner``: the local
+    planner's latest status (the progress monitor reads it; None = not connected)."""
     if hold and not st.stop:
         st = dataclasses.replace(st, hold_decisions=st.hold_decisions + 1)
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), False
@@ -377,6 +389,21 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         st.spin_remaining -= 1
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
     st.spin_remaining = 0
+    # Progress monitor: blacklist a goal that is not approached; turn / back off when stuck.
+    prev_goal = st.last_goal.xy if st.last_goal is not None and not st.last_goal.stop else None
+    st.progress, verdict = update_progress(
+        st.progress, robot_xy=xy, goal_xy=prev_goal, goal_kind=st.selector.goal_kind,
+        planner_status=planner.status if planner is not None else "",
+        stopped=st.stop_votes > 0 or params.policy == "random",
+        can_turn=planner is None or planner.detail not in ("start_blocked", "start_snapped"), params=params.progress)
+    if verdict.spin:
+        st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
+        st.selector = dataclasses.replace(st.selector, goal_kind="recovery", goal_xy=None)
+        return st, st.last_goal, True
+    if verdict.backoff_xy is not None:
+        st.last_goal = NavigationGoal(xy=verdict.backoff_xy.copy(), stop=False, timestamp=time)
+        st.selector = dataclasses.replace(st.selector, goal_kind="recovery", goal_xy=verdict.backoff_xy.copy())
+        return st, st.last_goal, False
     if vm.value_map is None:
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), False
     cand = vm.value_map.candidates
@@ -392,8 +419,10 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         rg = np.asarray(st.reached_goals, float)
         d = np.sqrt(((cand.xy[:, None, :] - rg[None, :, :]) ** 2).sum(-1)).min(1)
         excluded = d <= params.reached_exclusion_radius
-        if excluded.all():
-            excluded[:] = False  # nothing left: allow revisits rather than stand still
+    if st.progress.blacklist and len(cand.xy):
+        excluded |= blacklist_mask(st.progress, cand.xy, "explore", params.progress.blacklist_radius)
+    if excluded.all():
+        excluded[:] = False  # nothing left: allow revisits rather than stand still
     if favm is not None and favm.result is not None and params.policy == "value_map":
         m_fa = favm.result.terms.m_fa
     if params.policy == "frontier" and len(cand.xy):
@@ -414,11 +443,15 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         m_bar = np.where(excluded, -1.0, m_bar)
         if m_fa is not None:
             m_fa = np.where(excluded, -1.0, m_fa)
+    target_bl = [e.xy for e in st.progress.blacklist if e.kind in ("target", "closest")]
     sel_state, decision = select_waypoint(st.selector, candidates_xy=cand.xy, m_bar=m_bar, m_fa=m_fa,
                                           robot_xy=vm.robot_xy,
                                           target_points_xy=None if params.policy == "random" else targets,
                                           reachable=vm.reachable,
-                                          occ=vm.occupancy, params=params.selector)
+                                          occ=vm.occupancy, params=params.selector, excluded=excluded,
+                                          target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
+                                          closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),
+                                          is_frontier=cand.is_frontier)
     st.selector = sel_state
     st.last_decision = decision
     if decision.stop:
@@ -447,7 +480,8 @@ class WaypointSelectorSystem(LeafSystem):
     """p* = argmax m_aff with hysteresis and the STOP rule; the navigator's decision clock.
 
     Input ports: value_map (ValueMapOutput), favm (FavmOutput; optional, unconnected = none),
-      detections (list[Detection])
+      detections (list[Detection]), hold (1-vector; optional), planner_status (PlannerStatus;
+      optional: the progress monitor reads it)
     Output ports: goal (NavigationGoal), spin_command (3-vector; nonzero only while looking
       around), navigator_status (NavigatorStatus), navigator_state (NavigatorState, for viz)
     """
@@ -461,6 +495,8 @@ class WaypointSelectorSystem(LeafSystem):
         self._favm = self.DeclareAbstractInputPort("favm", AbstractValue.Make(FavmOutput()))
         self._det = self.DeclareAbstractInputPort("detections", AbstractValue.Make([]))
         self._hold = self.DeclareVectorInputPort("hold", 1)  # optional: 1 = wait for imagination
+        # optional: the local planner's status, read by the progress monitor
+        self._planner = self.DeclareAbstractInputPort("planner_status", AbstractValue.Make(PlannerStatus()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(NavigatorState()))
         self._goal = self.DeclareAbstractState(AbstractValue.Make(NavigationGoal()))
         self._spin = self.DeclareAbstractState(AbstractValue.Make(False))
@@ -483,8 +519,9 @@ class WaypointSelectorSystem(LeafSystem):
         favm = self._favm.Eval(context) if self._favm.HasValue(context) else None
         det = self._det.Eval(context)
         hold = self._hold.HasValue(context) and float(self._hold.Eval(context)[0]) > 0.5
+        planner = self._planner.Eval(context) if self._planner.HasValue(context) else None
         new, goal, spin = navigator_step(st, vm=vm, favm=favm, detections=det, params=self._params,
-                                         time=context.get_time(), hold=hold)
+                                         time=context.get_time(), hold=hold, planner=planner)
         new.favm_faults = count_favm_fault(new.favm_faults, favm)
         state.get_mutable_abstract_state(int(self._state)).set_value(new)
         state.get_mutable_abstract_state(int(self._goal)).set_value(goal)
@@ -505,7 +542,8 @@ class WaypointSelectorSystem(LeafSystem):
             first_target_sighting_time=st.first_target_sighting_time,
             no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults),
             pose_faults=st.pose_faults, hold_decisions=st.hold_decisions,
-            held_time_s=st.hold_decisions * self._params.decision_period))
+            held_time_s=st.hold_decisions * self._params.decision_period,
+            blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells))
 
 
 class CommandMux(LeafSystem):

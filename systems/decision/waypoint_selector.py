@@ -16,8 +16,10 @@ import math
 
 import numpy as np
 
+import cv2
+
 from systems.nputil import column_max, column_min
-from systems.types import OccupancyMap
+from systems.types import NEGATIVE, OCCUPIED, OccupancyMap
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -26,8 +28,10 @@ class SelectorParams:
     hysteresis: float = 0.10  # keep the current waypoint unless another beats it by this margin
     reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
     # m, STOP when the base is this close (horizontal) to observed target points. Those lie on the
-    # target's surface, so this is within success_distance (1.0 m of the footprint) with margin.
-    stop_distance: float = 0.9
+    # target's surface, i.e. inside its footprint, so this is within success_distance (1.0 m of
+    # the footprint) with 5 cm of margin (voxel centroids, depth noise). 0.9 until issue 14: the
+    # robot then stood inside the success region at 0.91-0.99 m without a STOP (occlusion50).
+    stop_distance: float = 0.95
     # m, target goal: a reachable point this close to the target (with the planner's 0.2 m goal
     # tolerance the base then ends within stop_distance). None: derived from the Go2 footprint,
     # see target_goal_radius_for: the nearest a reachable cell gets to an obstacle (the value map's
@@ -44,12 +48,24 @@ class SelectorParams:
     stop_distance_exhausted: float = 0.98
     approach_reached_radius: float = 0.3  # m, the planner's 0.2 m goal tolerance + 0.1 m
     match_radius: float = 0.5  # m, previous goal ↔ candidate association for hysteresis
+    # Approach points on every side (issue 14): when no reachable observed-free point lies within
+    # the target goal radius, a point within it that is not an observed obstacle's neighbour (known
+    # free *or unknown*: the planner plans through unknown space and walks up to its boundary, so the
+    # map grows on the way) and lies outside the target points' hull (+ approach_clearance) is
+    # the goal. None: the reachable clearance (diagrams.navigator sets it from the footprint).
+    approach_points: bool = True
+    approach_clearance: float | None = None
+    # m around a blacklisted target goal (ProgressMonitor) where no approach point is taken again.
+    approach_exclusion_radius: float = 0.4
 
 
 @dataclasses.dataclass(kw_only=True)
 class SelectorState:
     goal_xy: np.ndarray | None = None
-    goal_kind: str = "none"  # "explore" | "target" | "none"
+    # "explore" | "target" (a reachable point within the goal radius) | "approach" (a point on any
+    # side, through unknown space) | "closest" (the reachable point nearest the target) |
+    # "recovery" (the progress monitor's back-off) | "none"
+    goal_kind: str = "none"
     stop: bool = False
     decisions: int = 0
     favm_decisions: int = 0  # decisions where a valid FAVM was fused
@@ -123,11 +139,86 @@ def _nearest_in_mask(mask: np.ndarray, occ: OccupancyMap, points_xy: np.ndarray,
     return cells[int(np.argmin(score))]
 
 
+def approach_cells(occ: OccupancyMap, points_xy: np.ndarray, radius: float, clearance: float,
+                   robot_xy: np.ndarray, excluded_xy: np.ndarray | None = None,
+                   excluded_radius: float = 0.0) -> np.ndarray:
+    """Approach points around observed target points, nearest to the robot first: cells within
+    ``radius`` of a point, farther than ``clearance`` from every observed OCCUPIED / NEGATIVE cell
+    and from the points' convex hull (the object's unseen inside is no place to stand), and not
+    within ``excluded_radius`` of ``excluded_xy``. UNKNOWN cells count: the other side of the
+    object is often unseen. Returns (K, 2) world xy."""
+    pts = np.asarray(points_xy, float).reshape(-1, 2)
+    if len(pts) == 0:
+        return np.zeros((0, 2))
+    res = occ.resolution
+    pad = radius + clearance + 2 * res
+    r0, c0 = occ.world_to_cell(column_min(pts) - pad)
+    r1, c1 = occ.world_to_cell(column_max(pts) + pad)
+    H, W = occ.cells.shape
+    r0, c0, r1, c1 = max(0, int(r0)), max(0, int(c0)), min(H - 1, int(r1)), min(W - 1, int(c1))
+    if r0 > r1 or c0 > c1:
+        return np.zeros((0, 2))
+    sub = occ.cells[r0:r1 + 1, c0:c1 + 1]
+    blocked = ((sub == OCCUPIED) | (sub == NEGATIVE)).astype(np.uint8)
+    # The hull of the target points (in window cells) joins the obstacles.
+    pr, pc = occ.world_to_cell(pts)
+    hull_pts = np.stack([pc - c0, pr - r0], 1).astype(np.int32)
+    if len(hull_pts) >= 3:
+        cv2.fillConvexPoly(blocked, cv2.convexHull(hull_pts), 1)
+    else:
+        ok_p = (hull_pts[:, 0] >= 0) & (hull_pts[:, 1] >= 0) & (hull_pts[:, 0] < blocked.shape[1]) & \
+            (hull_pts[:, 1] < blocked.shape[0])
+        blocked[hull_pts[ok_p, 1], hull_pts[ok_p, 0]] = 1
+    if not blocked.any():
+        return np.zeros((0, 2))
+    dist = cv2.distanceTransform(1 - blocked, cv2.DIST_L2, 5) * res
+    rr, cc = np.nonzero(dist > clearance)
+    if len(rr) == 0:
+        return np.zeros((0, 2))
+    cells = occ.cell_to_world(rr + r0, cc + c0)
+    if len(pts) > 256:
+        pts = pts[np.linspace(0, len(pts) - 1, 256).astype(int)]
+    from systems.decision.value_map import pairwise_sq_dist  # noqa: PLC0415 - same layer, avoids a cycle
+    near = pairwise_sq_dist(cells, pts).min(1) <= radius * radius
+    cells = cells[near]
+    if excluded_xy is not None and len(excluded_xy) and len(cells):
+        far = pairwise_sq_dist(cells, np.asarray(excluded_xy, float).reshape(-1, 2)).min(1) > excluded_radius ** 2
+        cells = cells[far]
+    if len(cells) == 0:
+        return np.zeros((0, 2))
+    order = np.argsort(np.linalg.norm(cells - np.asarray(robot_xy, float), axis=1), kind="stable")
+    return cells[order]
+
+
+def _mask_without(mask: np.ndarray, occ: OccupancyMap, excluded_xy: np.ndarray | None, radius: float) -> np.ndarray:
+    """``mask`` with the cells within ``radius`` of the excluded points cleared."""
+    if excluded_xy is None or len(excluded_xy) == 0:
+        return mask
+    out = mask.copy()
+    stamp = np.zeros(mask.shape, np.uint8)
+    rad = max(1, int(round(radius / occ.resolution)))
+    r, c = occ.world_to_cell(np.asarray(excluded_xy, float).reshape(-1, 2))
+    for rr, cc in zip(r, c):
+        if occ.in_bounds(rr, cc):
+            cv2.circle(stamp, (int(cc), int(rr)), rad, 1, thickness=-1)
+    out &= stamp == 0
+    return out
+
+
 def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: np.ndarray,
                     m_fa: np.ndarray | None, robot_xy, target_points_xy: np.ndarray | None,
                     reachable: np.ndarray, occ: OccupancyMap,
-                    params: SelectorParams) -> tuple[SelectorState, Decision]:
-    """One decision. Pure: returns the new selector state and the decision."""
+                    params: SelectorParams, excluded: np.ndarray | None = None,
+                    target_excluded_xy: np.ndarray | None = None, closest_exhausted: bool = False,
+                    is_frontier: np.ndarray | None = None) -> tuple[SelectorState, Decision]:
+    """One decision. Pure: returns the new selector state and the decision.
+
+    ``excluded``: candidates not to choose (reached or blacklisted exploration goals; their m
+    values are already lowered by the caller); ``target_excluded_xy``: blacklisted target goals
+    (ProgressMonitor), around which no target or approach goal is taken; ``closest_exhausted``:
+    a "closest" goal was reached without STOP before (then exploring towards the target beats
+    walking to the next-closest point); ``is_frontier``: frontier candidates (preferred when
+    exploring towards a target)."""
     robot_xy = np.asarray(robot_xy, float)
     st = dataclasses.replace(state, decisions=state.decisions + 1)
     cand = np.asarray(candidates_xy, float).reshape(-1, 2)
@@ -148,22 +239,50 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
             return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
                                 best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
                                 reason="target within stop distance")
-        goal = _nearest_in_mask(reachable, occ, tp, target_goal_radius_for(params, occ.resolution), robot_xy)
-        reason = "verified target"
+        d_tp = float(np.min(np.linalg.norm(tp - robot_xy, axis=1)))
+        goal_radius = target_goal_radius_for(params, occ.resolution)
+        reach_ok = _mask_without(reachable, occ, target_excluded_xy, params.approach_exclusion_radius)
+        goal = _nearest_in_mask(reach_ok, occ, tp, goal_radius, robot_xy)
+        kind, reason = "target", "verified target"
         if goal is None:
-            goal = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)
-            reason = "verified target (approach: no reachable point within goal radius yet)"
-            d_tp = float(np.min(np.linalg.norm(tp - robot_xy, axis=1)))
-            if (goal is not None and np.linalg.norm(goal - robot_xy) <= params.approach_reached_radius
+            # No reachable observed-free point within the goal radius yet. Standing at the
+            # reachable point nearest the target, STOP if the target is within the relaxed distance.
+            nearest = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)
+            if (nearest is not None and np.linalg.norm(nearest - robot_xy) <= params.approach_reached_radius
                     and d_tp <= params.stop_distance_exhausted):
                 st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()
                 return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
                                     best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
                                     reason="target within the relaxed stop distance; no reachable point closer")
+        if goal is None and params.approach_points:
+            clearance = params.approach_clearance
+            if clearance is None:
+                clearance = goal_radius - params.target_goal_margin
+            pts = approach_cells(occ, tp, goal_radius, clearance, robot_xy, target_excluded_xy,
+                                 params.approach_exclusion_radius)
+            if len(pts):
+                goal, kind = pts[0], "approach"
+                reason = "verified target (approach point on another side, through unknown space)"
+        if goal is None and not closest_exhausted:
+            goal = _nearest_in_mask(reach_ok, occ, tp, params.target_approach_radius, robot_xy)
+            kind, reason = "closest", "verified target (closest reachable point: none within the goal radius yet)"
         if goal is not None:
-            st.goal_kind, st.goal_xy = "target", goal
-            return st, Decision(goal_xy=goal, goal_kind="target", stop=False, m_aff=m_aff, best_index=best,
+            st.goal_kind, st.goal_xy = kind, goal
+            return st, Decision(goal_xy=goal, goal_kind=kind, stop=False, m_aff=m_aff, best_index=best,
                                 best_index_obs=best_obs, changed_by_favm=changed, reason=reason)
+        if len(cand):
+            # Every approach is exhausted: explore towards the target (the candidate nearest to it).
+            ok = np.ones(len(cand), bool) if excluded is None else ~np.asarray(excluded, bool)
+            if is_frontier is not None and (ok & np.asarray(is_frontier, bool)).any():
+                ok &= np.asarray(is_frontier, bool)  # frontiers nearest the target first
+            if ok.any():
+                centre = tp.mean(0)
+                d_c = np.where(ok, np.linalg.norm(cand - centre, axis=1), np.inf)
+                j = int(np.argmin(d_c))
+                st.goal_kind, st.goal_xy = "explore", cand[j].copy()
+                return st, Decision(goal_xy=st.goal_xy, goal_kind="explore", stop=False, m_aff=m_aff, best_index=j,
+                                    best_index_obs=best_obs, changed_by_favm=changed,
+                                    reason="verified target unreachable so far: explore towards it")
 
     # 2) Exploration: argmax m_aff with hysteresis.
     if best < 0:

@@ -1,0 +1,223 @@
+"""Progress monitor (issue 14): blacklists, dwelling, recovery; approach points on every side."""
+
+import numpy as np
+
+from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
+from systems.decision.waypoint_selector import SelectorParams, SelectorState, approach_cells, select_waypoint
+from systems.types import FREE, OCCUPIED, UNKNOWN, OccupancyMap
+
+P = ProgressParams()
+
+
+def _run(n, *, robot=lambda k: (0.0, 0.0), goal=(3.0, 0.0), kind="explore", planner="tracking", state=None,
+         params=P):
+    st = state or ProgressState()
+    verdicts = []
+    for k in range(n):
+        st, v = update_progress(st, robot_xy=np.array(robot(k)), goal_xy=None if goal is None else np.array(goal),
+                                goal_kind=kind, planner_status=planner, params=params)
+        verdicts.append(v)
+    return st, verdicts
+
+
+def test_a_goal_that_is_approached_is_never_blacklisted():
+    st, vs = _run(60, robot=lambda k: (0.05 * k, 0.0), goal=(10.0, 0.0))
+    assert st.blacklisted == 0 and st.recoveries == 0
+    assert not any(v.spin or v.backoff_xy is not None for v in vs)
+
+
+def test_no_progress_blacklists_the_goal_after_stall_decisions():
+    st, _ = _run(P.stall_decisions - 1)
+    assert st.blacklisted == 0
+    st, _ = _run(1, state=st)
+    assert st.blacklisted == 1 and st.blacklist[-1].reason == "no_progress" and st.blacklist[-1].kind == "explore"
+    m = blacklist_mask(st, np.array([[3.0, 0.0], [3.0 + P.blacklist_radius - 0.01, 0.0], [4.0, 0.0]]), "explore",
+                       P.blacklist_radius)
+    assert m.tolist() == [True, True, False]
+    assert not blacklist_mask(st, np.array([[3.0, 0.0]]), "target", P.blacklist_radius).any()
+
+
+def test_unreachable_and_blocked_blacklist_sooner():
+    st, _ = _run(P.unreachable_decisions, planner="unreachable")
+    assert st.blacklisted == 1 and st.blacklist[-1].reason == "unreachable"
+    st, _ = _run(P.blocked_decisions, planner="blocked", robot=lambda k: (0.0, 0.0))
+    assert st.blacklist[-1].reason in ("blocked", "no_progress")
+
+
+def test_a_reached_target_goal_without_stop_is_blacklisted_as_a_target_goal():
+    st, _ = _run(2, goal=(0.1, 0.0), kind="target", planner="reached")
+    assert st.blacklisted == 1 and st.blacklist[-1].kind == "target" and st.blacklist[-1].reason == "reached_no_stop"
+    st, _ = _run(2, goal=(0.1, 0.0), kind="explore", planner="reached")
+    assert st.blacklisted == 0  # exploration goals reached are the navigator's reached_goals
+
+
+def test_second_stall_in_place_starts_a_recovery_turn_then_back_off():
+    # The robot walked from (-2, 0) to (0, 0) (its trail), then stalls twice there.
+    st, _ = _run(11, robot=lambda k: (-2.0 + 0.2 * k, 0.0), goal=(0.0, 0.0), kind="none")
+    st, _ = _run(P.unreachable_decisions, planner="unreachable", state=st)
+    assert st.recoveries == 0
+    st, _ = _run(P.unreachable_decisions, goal=(0.0, 3.0), planner="unreachable", state=st)
+    assert st.recoveries == 1
+    st, vs = _run(P.recovery_spin_decisions + 2, goal=None, kind="none", state=st)
+    assert all(v.spin for v in vs[:P.recovery_spin_decisions])
+    back = vs[P.recovery_spin_decisions].backoff_xy
+    assert back is not None and np.hypot(*back) >= P.backoff_distance_m and back[1] == 0.0
+
+
+def test_recovery_without_turning_when_the_start_is_blocked():
+    st, _ = _run(11, robot=lambda k: (-2.0 + 0.2 * k, 0.0), goal=None, kind="none")
+    st = ProgressState(trail=st.trail)
+    for g in ((0.0, 3.0), (3.0, 0.0)):
+        for _ in range(P.unreachable_decisions):
+            st, v = update_progress(st, robot_xy=np.zeros(2), goal_xy=np.array(g), goal_kind="explore",
+                                    planner_status="unreachable", can_turn=False, params=P)
+    assert st.recoveries == 1 and st.recovery_spin == 0
+    st, v = update_progress(st, robot_xy=np.zeros(2), goal_xy=None, goal_kind="recovery", params=P)
+    assert not v.spin and v.backoff_xy is not None
+
+
+def test_dwelling_between_two_goals_blacklists_both_and_recovers():
+    # Ping-pong: the goal alternates every 5 decisions (no single goal is held long enough to
+    # stall), the robot shuffles within 0.3 m.
+    params = ProgressParams(stall_decisions=1000)
+    st = ProgressState()
+    spun = False
+    for k in range(P.dwell_decisions):
+        g = (1.5, 0.0) if (k // 5) % 2 == 0 else (-1.5, 0.0)
+        st, v = update_progress(st, robot_xy=np.array([0.3 * ((k // 5) % 2), 0.0]), goal_xy=np.array(g),
+                                goal_kind="explore", planner_status="tracking", params=params)
+        spun |= v.spin
+    assert spun and st.dwells == 1 and st.recoveries == 1
+    assert {e.xy for e in st.blacklist} == {(1.5, 0.0), (-1.5, 0.0)}
+
+
+def test_disabled_or_stopped_monitor_does_nothing():
+    st, _ = _run(100, params=ProgressParams(enabled=False))
+    assert st == ProgressState()
+    s2, v = update_progress(ProgressState(), robot_xy=np.zeros(2), goal_xy=np.ones(2), goal_kind="explore",
+                            stopped=True, params=P)
+    assert s2 == ProgressState() and not v.spin
+    s3, v = update_progress(ProgressState(), robot_xy=np.array([np.nan, 0.0]), goal_xy=np.ones(2),
+                            goal_kind="explore", params=P)
+    assert s3 == ProgressState()
+
+
+def _wall_scene():
+    """x in [0, 5), y in [0, 5); observed free x < 2.5; a wall at x = 2.5 with the target just
+    behind it at x = 2.8; unknown beyond."""
+    n = 100
+    occ = OccupancyMap(origin=(0.0, 0.0), resolution=0.05, cells=np.full((n, n), UNKNOWN, np.uint8),
+                       explored=np.zeros((n, n), bool))
+    occ.cells[:, :50] = FREE
+    occ.cells[20:80, 50:52] = OCCUPIED  # wall y in [1, 4)
+    tp = np.array([[2.8, 2.5], [2.9, 2.5], [2.85, 2.6]])
+    return occ, tp
+
+
+def test_approach_points_lie_around_the_target_clear_of_obstacles_and_outside_the_hull():
+    occ, tp = _wall_scene()
+    pts = approach_cells(occ, tp, radius=0.6, clearance=0.35, robot_xy=np.array([1.0, 2.5]))
+    assert len(pts) > 0
+    d_tp = np.sqrt(((pts[:, None] - tp[None]) ** 2).sum(-1)).min(1)
+    assert np.all(d_tp <= 0.6 + 1e-9)
+    # Clear of the wall by the clearance: none on the near side (x < 2.5 is within 0.35 of it) ...
+    assert np.all(pts[:, 0] > 2.55 + 0.35 - 0.05)
+    # ... all of them in unknown space behind the wall, nearest to the robot first.
+    r, c = occ.world_to_cell(pts)
+    assert np.all(occ.cells[r, c] == UNKNOWN)
+    dr = np.linalg.norm(pts - [1.0, 2.5], axis=1)
+    assert np.all(np.diff(dr) >= -1e-9)
+    # Excluded points are not offered again.
+    pts2 = approach_cells(occ, tp, 0.6, 0.35, np.array([1.0, 2.5]), excluded_xy=pts[:1], excluded_radius=0.4)
+    assert len(pts2) < len(pts) and np.all(np.linalg.norm(pts2 - pts[0], axis=1) > 0.4 - 1e-9)
+
+
+def test_seen_but_unreachable_target_gets_an_approach_point_on_its_far_side_not_the_near_wall():
+    occ, tp = _wall_scene()
+    reach = occ.cells == FREE
+    reach[:, 40:] = False  # reachable observed free space keeps 0.5 m from the wall
+    robot = np.array([1.5, 2.5])
+    cand = np.array([[1.5, 1.0], [1.5, 4.0]])
+    sel, dec = select_waypoint(SelectorState(), candidates_xy=cand, m_bar=np.array([0.2, 0.1]), m_fa=None,
+                               robot_xy=robot, target_points_xy=tp, reachable=reach, occ=occ,
+                               params=SelectorParams(target_goal_radius=0.6, approach_clearance=0.35))
+    assert not dec.stop and dec.goal_kind == "approach" and dec.goal_xy[0] > 2.8
+    # Every approach point blacklisted: the nearest reachable point (the old hold), then, with that
+    # blacklisted too, exploration towards the target.
+    every = approach_cells(occ, tp, 0.6, 0.35, robot)
+    sel, dec = select_waypoint(SelectorState(), candidates_xy=cand, m_bar=np.array([0.2, 0.1]), m_fa=None,
+                               robot_xy=robot, target_points_xy=tp, reachable=reach, occ=occ,
+                               params=SelectorParams(target_goal_radius=0.6, approach_clearance=0.35,
+                                                     target_approach_radius=3.0),
+                               target_excluded_xy=every)
+    assert dec.goal_kind == "closest" and dec.goal_xy[0] < 2.0
+    # That reached without STOP too (closest_exhausted): explore towards the target, preferring
+    # the frontier candidate nearest to it over nearer lattice points.
+    cand = np.array([[1.5, 2.4], [1.5, 0.5], [1.9, 4.0]])
+    sel, dec = select_waypoint(SelectorState(), candidates_xy=cand, m_bar=np.array([0.9, 0.1, 0.0]), m_fa=None,
+                               robot_xy=robot, target_points_xy=tp, reachable=reach, occ=occ,
+                               params=SelectorParams(target_goal_radius=0.6, approach_clearance=0.35),
+                               target_excluded_xy=every, closest_exhausted=True,
+                               is_frontier=np.array([False, True, True]))
+    assert dec.goal_kind == "explore" and "towards" in dec.reason
+    assert np.allclose(dec.goal_xy, [1.9, 4.0])
+
+
+# --- the monitor inside the navigator's decision (navigator_step), for every policy ---------------
+
+def _navigator_inputs():
+    from pydrake.math import RigidTransform
+
+    from systems.decision.navigator_system import compute_value_map
+    from systems.decision.value_map import ValueMapParams
+    from systems.perception.frontiers import Frontier
+
+    n = 100
+    occ = OccupancyMap(origin=(-2.0, -2.0), resolution=0.1, cells=np.zeros((n, n), np.uint8),
+                       explored=np.zeros((n, n), bool))
+    c = occ.cell_to_world(*np.mgrid[0:n, 0:n])
+    occ.cells[(c[..., 0] >= 0) & (c[..., 0] <= 6) & (c[..., 1] >= 0) & (c[..., 1] <= 6)] = FREE
+    frontiers = [Frontier(frontier_id=i, size=30, centroid_xy=np.array(xy), anchor_xy=np.array(xy))
+                 for i, xy in enumerate(((5.9, 3.0), (3.0, 5.9)))]
+    X_WB = RigidTransform([1.0, 1.0, 0.0])
+    return compute_value_map(occ=occ, X_WB=X_WB, frontiers=frontiers, g_obs=None, history_xy=np.zeros((0, 2)),
+                             rel_by_label=np.zeros(64), params=ValueMapParams(robot_radius=0.3))
+
+
+def test_navigator_blacklists_an_unreachable_goal_then_recovers_for_each_policy():
+    from systems.control.local_planner import PlannerStatus
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
+
+    vm = _navigator_inputs()
+    for policy in ("value_map", "frontier"):
+        params = NavigatorParams(policy=policy, initial_spin_decisions=0)
+        st = NavigatorState()
+        goals, spins = [], []
+        for k in range(3 * P.unreachable_decisions + P.recovery_spin_decisions):
+            st, goal, spin = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k,
+                                            planner=PlannerStatus(status="unreachable"))
+            goals.append(None if goal.xy is None else tuple(np.round(goal.xy, 2)))
+            spins.append(spin)
+        first = goals[0]
+        assert first is not None
+        # After unreachable_decisions decisions the first goal is blacklisted and never chosen again.
+        later = [g for g in goals[P.unreachable_decisions + 1:] if g is not None]
+        assert all(np.hypot(g[0] - first[0], g[1] - first[1]) > P.blacklist_radius for g in later), (policy, goals)
+        # A second stall in the same place starts the recovery turn.
+        assert any(spins) and st.progress.recoveries >= 1, policy
+        assert st.progress.blacklisted >= 2
+
+
+def test_navigator_without_the_monitor_holds_the_unreachable_goal():
+    from systems.control.local_planner import PlannerStatus
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
+
+    vm = _navigator_inputs()
+    params = NavigatorParams(initial_spin_decisions=0, progress=ProgressParams(enabled=False))
+    st, goals = NavigatorState(), []
+    for k in range(30):
+        st, goal, spin = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k,
+                                        planner=PlannerStatus(status="unreachable"))
+        goals.append(tuple(np.round(goal.xy, 2)))
+        assert not spin
+    assert len(set(goals)) == 1  # the deadlock of before issue 14
