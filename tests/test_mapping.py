@@ -249,6 +249,31 @@ def test_no_return_rays_aimed_at_the_floor_mark_a_drop():
         assert np.all(cells_in(occ, 0.6, 1.4, -0.1, 0.1) == FREE)
 
 
+def test_a_surface_too_close_to_measure_is_no_drop():
+    # Issue 14: the sensor reports 0 for a surface nearer than depth_min as for no return. A box
+    # face right in front of the camera (returns just beyond depth_min around a region of zeros)
+    # must not put pit evidence on the floor behind it; a real drop (zeros beyond far floor
+    # returns, test above) still does.
+    X_WC = camera_pose(0.0, 0.0, 0.0)
+    v = np.arange(H) + 0.5
+    ray_down = (v - K[1, 2]) / K[1, 1]
+    with np.errstate(divide="ignore"):
+        d_floor = np.where(ray_down > 0, 0.45 / ray_down, 0.0)
+    depth = np.tile(np.where(d_floor < 1.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    cfg = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0)
+    # A surface filling the middle columns: too close (0) in its centre, 0.25 m at its rim.
+    c0, c1 = W // 2 - W // 8, W // 2 + W // 8
+    depth[:, c0:c1] = 0.0
+    depth[:, c0 - 2:c0] = depth[:, c1:c1 + 2] = cfg.depth_min + 0.05
+    frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
+    occ = occupancy_map(integrate_frame(empty_mapper_state(cfg), frame, cfg).grid)
+    assert not np.any(cells_in(occ, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)  # behind the close surface
+    without = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
+                     negative_noreturn_near_margin=0.0)  # the old rule: every zero ray aimed at the floor
+    occ_old = occupancy_map(integrate_frame(empty_mapper_state(without), frame, without).grid)
+    assert np.any(cells_in(occ_old, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)
+
+
 def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
     cfg = config()
     grid = new_grid((0.0, 0.0), cfg)

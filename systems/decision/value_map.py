@@ -63,6 +63,9 @@ class ValueMapParams:
     w_sem: float = 1.0  # weight of N(m_sem)
     w_traj: float = 1.0  # weight of N(m_traj)
     w_heu: float = 1.0  # weight of N(m_heu)
+    # d_t when there is neither a direction hint nor a relevant landmark: "heading" (the robot's
+    # own heading: a momentum prior) or "none" (no information: m_heu = 0 on every candidate).
+    heuristic_fallback: str = "heading"
     sigma_act: float = 1.0  # m, frontier kernel width (the paper's r = 1.0 m)
     travel_length: float = 4.0  # m, ℓ_travel: travel discount length of m_act
     r_sem: float = 1.0  # m, landmark kernel width (DESIGN.md r_sem)
@@ -393,6 +396,8 @@ def observation_value_map(*, candidates: Candidates, robot_xy, robot_yaw: float,
     n = np.linalg.norm(v, axis=1)
     cos = np.where(n > 1e-6, (v @ d) / np.maximum(n, 1e-6), 0.0)
     m_heu = np.maximum(0.0, cos)
+    if src == "heading" and params.heuristic_fallback == "none":
+        m_heu = np.zeros(len(p))
     total = (params.w_act * normalize(m_act) + params.w_sem * normalize(m_sem)
              + params.w_traj * normalize(m_traj) + params.w_heu * normalize(m_heu))
     return ObservationValueMap(candidates=candidates, m_act=m_act, m_sem=m_sem, m_traj=m_traj, m_heu=m_heu,

@@ -57,6 +57,9 @@ class MapperConfig:
     negative_min_depth: float = 0.10  # m; a return this far below the floor plane (or a steep surface more than floor_tolerance below it) is a hole in the floor (pit)
     negative_from_invalid_rays: bool = True  # also a pit: a no-return (0 / +inf, not NaN) ray that should hit the floor within negative_invalid_max_range (deep drops return nothing)
     negative_invalid_max_range: float = 3.0  # m along the optical axis, for negative_from_invalid_rays
+    # m beyond depth_min: a no-return region bordering a return nearer than depth_min + this is a
+    # surface too close to measure (the sensor reports 0 for both), not a drop (issue 14)
+    negative_noreturn_near_margin: float = 0.3
     # --- Gaussians (voxel hash) ---
     voxel_size: float = 0.05  # m, edge of a G_obs voxel
     max_primitives: int = 400_000  # hard bound on |G_obs| after every frame

@@ -15,6 +15,29 @@ from systems.perception.mapper_config import BELOW, FLOOR, OBST, OTHER, MapperCo
 # ---------------------------------------------------------------------------------------------
 # Geometry.
 
+def _without_too_close(no_ret: np.ndarray, depth: np.ndarray, near: float) -> np.ndarray:
+    """``no_ret`` without the no-return regions that border a return nearer than ``near``.
+
+    A sensor reports 0 both for no return (a deep drop: the pit evidence of
+    negative_from_invalid_rays) and for a surface closer than its minimum range. A region of
+    missing depth next to returns just beyond that range is a surface too close to measure, not a
+    hole: counting it put phantom pits on the floor behind every piece of furniture the camera
+    came close to (issue 14: up to 1 m^2 of NEGATIVE cells on free floor per occlusion episode,
+    inflated into no-go zones by the planner)."""
+    if not no_ret.any():
+        return no_ret
+    valid = (depth > 0) & np.isfinite(depth)
+    close = valid & (depth < near)
+    if not close.any():
+        return no_ret
+    import cv2  # noqa: PLC0415 - only when both are present
+
+    _, lab = cv2.connectedComponents(no_ret.astype(np.uint8), connectivity=8)
+    touch = cv2.dilate(close.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    bad = np.unique(lab[touch & no_ret])
+    return no_ret & ~np.isin(lab, bad[bad > 0])
+
+
 @functools.lru_cache(maxsize=8)
 def _unit_depth_rays(K_bytes: bytes, height: int, width: int, stride: int, offset: float) -> np.ndarray:
     """K^-1 [u, v, 1] for the strided pixel grid (read-only, memoised: a pure function of its key).
@@ -225,6 +248,7 @@ def observe_frame(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, config: Ma
     if c.negative_from_invalid_rays and hc > 0:
         dd = depth[::s, ::s]
         no_ret = (dd == 0) | (dd == np.inf) if dd.dtype.kind == "f" else dd == 0
+        no_ret = _without_too_close(no_ret, dd, c.depth_min + c.negative_noreturn_near_margin)
         # Depth (along the optical axis; rays have z_C = 1) at which each ray meets the floor.
         ray_dz = rays @ R[2, :]
         with np.errstate(divide="ignore"):
