@@ -276,6 +276,10 @@ class NavigatorParams:
     # moves ≤ 0.25 m per 0.5 s step): the decision is skipped (goal held, no STOP) and counted.
     pose_jump_threshold: float = 1.0  # m
     stop_confirm_decisions: int = 2  # STOP only after this many consecutive decisions agree
+    # Exploration waypoints of the value_map policy: "all" of P_t (the reachable lattice, frontier
+    # centroids, imagined floor) or "frontiers" (frontier centroids and imagined candidates only,
+    # as in VLFM-style value maps; the lattice serves only when none is left).
+    explore_candidates: str = "frontiers"
     # The progress monitor (issue 14): blacklists goals that are not approached and runs a
     # recovery (turn, back off) when the robot is stuck; serves every policy.
     progress: ProgressParams = dataclasses.field(default_factory=ProgressParams)
@@ -423,6 +427,11 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         excluded |= blacklist_mask(st.progress, cand.xy, "explore", params.progress.blacklist_radius)
     if excluded.all():
         excluded[:] = False  # nothing left: allow revisits rather than stand still
+    if params.policy == "value_map" and params.explore_candidates == "frontiers" and len(cand.xy):
+        # Waypoints that can reveal something: frontiers and imagined floor behind occluders.
+        revealing = cand.is_frontier | cand.imagined_mask()
+        if (revealing & ~excluded).any():
+            excluded = excluded | ~revealing
     if favm is not None and favm.result is not None and params.policy == "value_map":
         m_fa = favm.result.terms.m_fa
     if params.policy == "frontier" and len(cand.xy):
