@@ -1,0 +1,102 @@
+#!/usr/bin/env python
+"""Calibration sweep of navigator settings on calibration seeds only (issue 14).
+
+    .venv/bin/python scripts/calibrate_navigator.py --family occlusion --seeds 5000-5029 --max-steps 300 \\
+        --configs '{"base": {}, "frontier": {"_variant": "frontier"}, "noheu": {"vm.w_heu": 0.0}}' \\
+        --out docs/results/v3/calibration/sweep_value_map.jsonl [--workers 2]
+
+Each config overrides fields of the variant's NavigatorConfig: ``vm.NAME`` (ValueMapParams),
+``nav.NAME`` (NavigatorParams), ``_variant`` (default no_imagination). One JSON line per episode
+(name, seed, outcome, steps, spl, first sighting); lines already in --out are skipped (resumable).
+Seeds must lie in the calibration range (scenes/seeds.py, 5000-5999): tuning on evaluation seeds is
+refused. Prints SR per config and paired wins / losses against the first config.
+"""
+
+import argparse
+import collections
+import dataclasses
+import json
+import multiprocessing as mp
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+
+def _run(job):
+    fam, seed, name, overrides, steps = job
+    import torch  # noqa: PLC0415 - worker process
+
+    torch.set_num_threads(1)
+    from evaluation.episode import EpisodeConfig, navigator_config_for_variant, run_episode  # noqa: PLC0415
+    from scenes.generator import generate  # noqa: PLC0415
+
+    overrides = dict(overrides)
+    variant = overrides.pop("_variant", "no_imagination")
+    nav = navigator_config_for_variant(variant)
+    vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
+    npar = dataclasses.replace(nav.navigator, **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
+    r = run_episode(generate(fam, seed), EpisodeConfig(variant=variant, navigator=dataclasses.replace(
+        nav, value_map=vm, navigator=npar), max_steps=steps))
+    return dict(name=name, seed=seed, outcome=r["outcome"], steps=r["steps"], spl=r["spl"],
+                seen=r["first_target_sighting_step"], message=r.get("message", ""))
+
+
+def summarise(lines: list[dict]) -> str:
+    by = collections.defaultdict(dict)
+    for r in lines:
+        by[r["name"]][r["seed"]] = r
+    names = list(by)
+    out = []
+    for n in names:
+        v = by[n]
+        out.append(f"{n}: n={len(v)} SR={sum(r['outcome'] == 'success' for r in v.values())}/{len(v)} "
+                   f"false_stop={sum(r['outcome'] == 'false_stop' for r in v.values())}")
+    ref = names[0] if names else None
+    for n in names[1:]:
+        common = set(by[n]) & set(by[ref])
+        w = sum(by[n][s]["outcome"] == "success" and by[ref][s]["outcome"] != "success" for s in common)
+        l_ = sum(by[n][s]["outcome"] != "success" and by[ref][s]["outcome"] == "success" for s in common)
+        out.append(f"{n} vs {ref}: {len(common)} paired, wins {w}, losses {l_}")
+    return "\n".join(out)
+
+
+def main(argv=None) -> int:
+    from scenes.seeds import check_seeds  # noqa: PLC0415
+
+    ap = argparse.ArgumentParser(prog="calibrate_navigator.py", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--family", default="occlusion")
+    ap.add_argument("--seeds", required=True, help="A-B (inclusive), calibration range")
+    ap.add_argument("--max-steps", type=int, default=300)
+    ap.add_argument("--configs", required=True, help="JSON {name: {override: value}}")
+    ap.add_argument("--out", type=Path, required=True)
+    ap.add_argument("--workers", type=int, default=2)
+    a = ap.parse_args(argv)
+    try:
+        lo, hi = (int(x) for x in a.seeds.split("-"))
+        seeds = range(lo, hi + 1)
+        check_seeds(seeds, "calibration")
+        configs = json.loads(a.configs)
+        if not isinstance(configs, dict) or not configs:
+            raise ValueError("--configs: expected a non-empty JSON object")
+    except Exception as e:  # noqa: BLE001 - one line for the user
+        print(f"calibrate_navigator.py: error: {e}", file=sys.stderr)
+        return 2
+    done = []
+    if a.out.exists():
+        done = [json.loads(line) for line in a.out.read_text().splitlines() if line.strip()]
+    have = {(d["name"], d["seed"]) for d in done}
+    jobs = [(a.family, s, n, ov, a.max_steps) for n, ov in configs.items() for s in seeds if (n, s) not in have]
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    with mp.get_context("spawn").Pool(max(1, a.workers)) as pool, a.out.open("a") as f:
+        for r in pool.imap_unordered(_run, jobs):
+            f.write(json.dumps(r) + "\n")
+            f.flush()
+            done.append(r)
+            print(r, flush=True)
+    print(summarise([d for d in done if d["name"] in configs]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
