@@ -24,7 +24,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from models.go2.params import Go2Params, load_go2_params
 from systems.control.grid_search import reachable_clearance
 from systems.control.local_planner_system import LocalPlanner
-from systems.control.planner_config import LocalPlannerConfig
+from systems.control.planner_config import LocalPlannerConfig, passage_radius
 from systems.control.safety import AddSafetyFilter, SafetyConfig
 from systems.decision.instruction import NavigationTask, parse_instruction
 from systems.decision.language_prior import LanguagePrior
@@ -77,8 +77,9 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     # Robot sizes from the one footprint (models/go2): the value map's candidates and the selector's
     # target goal radius keep the clearance the planner can reach (circumscribed radius + margins).
     clearance = reachable_clearance(go2.planning_radius, config.mapper.grid_resolution, config.planner)
+    passage = reachable_clearance(passage_radius(config.planner, go2), config.mapper.grid_resolution, config.planner)
     vm = builder.AddNamedSystem(f"{name}_value_map", ObservationValueMapSystem(
-        dataclasses.replace(config.value_map, robot_radius=clearance), rel,
+        dataclasses.replace(config.value_map, robot_radius=clearance, passage_radius=passage), rel,
         history_period=config.navigator.decision_period))
     selector = config.navigator.selector
     selector = dataclasses.replace(selector, target_goal_radius=target_goal_radius_for(selector, config.mapper.grid_resolution,

@@ -178,11 +178,13 @@ def test_planner_refuses_a_goal_closer_to_the_wall_than_that():
     occ = wall_map("wall")
     view, _ = make_map_view(occ)
     R = PARAMS.planning_radius
-    strict = dataclasses.replace(CONFIG, goal_snap_radius=0.0)
+    # The turning disc (narrow passages off; tests/test_passage.py covers the passage radius).
+    disc = dataclasses.replace(CONFIG, passage_heading_tolerance_deg=None)
+    strict = dataclasses.replace(disc, goal_snap_radius=0.0)
     for clearance in (0.1, 0.30, 0.35, R - 0.005):
         goal = [2.5 - clearance, 1.5]
         assert plan_path(view, [1.0, 1.5], goal, strict, PARAMS).status == "unreachable"
-        plan = plan_path(view, [1.0, 1.5], goal, CONFIG, PARAMS)
+        plan = plan_path(view, [1.0, 1.5], goal, disc, PARAMS)
         assert plan.detail == "goal_snapped" and 2.5 - plan.goal_xy[0] >= R
     far = [2.5 - (R + clearance_margins(RES, CONFIG)[0] + RES), 1.5]
     assert plan_path(view, [1.0, 1.5], far, strict, PARAMS).status == "ok"

@@ -51,18 +51,19 @@ def hazard_clearance(occ, pts):
     return np.sqrt(dx ** 2 + dy ** 2).min(axis=1)
 
 
-def rollout(pose, twist, horizon=0.5, steps=400):
+def rollout(pose, twist, horizon=0.5, steps=400, with_yaw=False):
     """Euler integration of a constant body twist (independent of the planner's exact arcs)."""
     x, y, yaw = pose
-    out = [(x, y)]
+    out = [(x, y, yaw)]
     h = horizon / steps
     for _ in range(steps):
         c, s = math.cos(yaw), math.sin(yaw)
         x += h * (c * twist[0] - s * twist[1])
         y += h * (s * twist[0] + c * twist[1])
         yaw += h * twist[2]
-        out.append((x, y))
-    return np.array(out)
+        out.append((x, y, yaw))
+    out = np.array(out)
+    return out if with_yaw else out[:, :2]
 
 
 def assert_command_invariants(cmd, occ, pose):
@@ -72,11 +73,41 @@ def assert_command_invariants(cmd, occ, pose):
     assert abs(cmd[1]) <= LIM.vy_max + 1e-9
     assert abs(cmd[2]) <= LIM.wz_max + 1e-9
     assert math.hypot(cmd[0], cmd[1]) <= PARAMS.navigation_speed + 1e-9
-    d = hazard_clearance(occ, rollout(pose, cmd))
-    if d[0] >= R:
-        assert d.min() >= R - 1e-6, "the next 0.5 s would enter an occupied/negative cell"
+    if CONFIG.passage_heading_tolerance_deg is None:
+        d = hazard_clearance(occ, rollout(pose, cmd))
+        if d[0] >= R:
+            assert d.min() >= R - 1e-6, "the next 0.5 s would enter an occupied/negative cell"
+        else:  # already overlapping: may only back out
+            assert d.min() >= d[0] - 1e-3
+        return
+    d = box_clearance(occ, rollout(pose, cmd, with_yaw=True)[::10])  # the oriented box (turns too)
+    if d[0] > 0:
+        assert d.min() > 0, "the next 0.5 s would sweep the box into an occupied/negative cell"
     else:  # already overlapping: may only back out
         assert d.min() >= d[0] - 1e-3
+
+
+def box_clearance(occ, poses, step=0.005):
+    """Brute force: distance from the 0.70 x 0.31 m box at each (x, y, yaw) to the nearest
+    OCCUPIED/NEGATIVE cell square (outline sampled every ``step``; <= 0 when a cell centre lies
+    inside the box)."""
+    hl, hw = 0.5 * PARAMS.footprint.length, 0.5 * PARAMS.footprint.width
+    u = np.linspace(-1.0, 1.0, int(2 * hl / step) + 1)
+    v = np.linspace(-1.0, 1.0, int(2 * hw / step) + 1)
+    outline = np.vstack([np.column_stack([hl * u, np.full_like(u, hw)]), np.column_stack([hl * u, np.full_like(u, -hw)]),
+                         np.column_stack([np.full_like(v, hl), hw * v]), np.column_stack([np.full_like(v, -hl), hw * v])])
+    hz = np.argwhere((occ.cells == OCCUPIED) | (occ.cells == NEGATIVE))
+    res = occ.resolution
+    cx = occ.origin[0] + (hz[:, 1] + 0.5) * res
+    cy = occ.origin[1] + (hz[:, 0] + 0.5) * res
+    out = []
+    for x, y, yaw in np.atleast_2d(poses):
+        c, s = math.cos(yaw), math.sin(yaw)
+        if len(hz) and (np.abs(c * (cx - x) + s * (cy - y)) < hl).__and__(np.abs(-s * (cx - x) + c * (cy - y)) < hw).any():
+            out.append(-1.0)
+            continue
+        out.append(float(hazard_clearance(occ, outline @ np.array([[c, s], [-s, c]]) + (x, y)).min()))
+    return np.array(out)
 
 
 def reference_length(occ, start, goal, radius):
@@ -520,9 +551,11 @@ def test_goal_behind_a_passage_the_coarse_grid_closes_is_reached_on_the_fine_gri
     occ = make_map(cells)
     view, _ = make_map_view(occ)
     goal = [2.55, 2.0]
-    plan = plan_path(view, [1.0, 2.0], goal, CONFIG, PARAMS)
+    # The turning disc everywhere (narrow passages off): a 0.95 m gap is a passage for the box.
+    import dataclasses
+    disc = dataclasses.replace(CONFIG, passage_heading_tolerance_deg=None)
+    plan = plan_path(view, [1.0, 2.0], goal, disc, PARAMS)
     assert plan.status == "ok" and math.dist(plan.goal_xy, goal) <= CONFIG.goal_tolerance
     assert np.all(hazard_clearance(occ, plan.path) >= R - 1e-9)
-    import dataclasses
-    coarse = plan_path(view, [1.0, 2.0], goal, dataclasses.replace(CONFIG, fine_fallback=False), PARAMS)
+    coarse = plan_path(view, [1.0, 2.0], goal, dataclasses.replace(disc, fine_fallback=False), PARAMS)
     assert coarse.detail == "goal_snapped" and math.dist(coarse.goal_xy, goal) > 0.5  # what it fixes

@@ -90,6 +90,13 @@ class Footprint:
         """m, half the width: the largest disc about B inside the box (0.155 m)."""
         return 0.5 * min(self.length, self.width)
 
+    def half_extent_across(self, heading_error: float) -> float:
+        """m, half the width of the strip the box sweeps moving straight along a direction at
+        ``heading_error`` (rad) from its own x axis: 0.5 (L |sin| + W |cos|) (0.155 m aligned,
+        0.288 m at 25 deg, the circumscribed radius 0.383 m at most)."""
+        s, c = abs(math.sin(heading_error)), abs(math.cos(heading_error))
+        return min(0.5 * (self.length * s + self.width * c), self.circumscribed_radius)
+
     def corners(self, x: float = 0.0, y: float = 0.0, yaw: float = 0.0) -> np.ndarray:
         """(4, 2) world xy of the box's corners for the base at (x, y, yaw), counter-clockwise."""
         hx, hy = self.length / 2, self.width / 2

@@ -133,7 +133,11 @@ def bench_local_planner() -> list[dict]:
             "one ruckig calculate + sample")
         row("local_planner.safety_filter", _timed(
             lambda: motion_is_safe(view, pose, np.array([0.5, 0.0, 0.2]), 0.5, 0.35), 500),
-            "0.5 s footprint rollout check")
+            "0.5 s footprint rollout check (disc)")
+        box = (0.5 * params.footprint.length, 0.5 * params.footprint.width, config.box_safety_margin)
+        row("local_planner.safety_filter_box", _timed(
+            lambda: motion_is_safe(view, pose, np.array([0.5, 0.0, 0.2]), 0.5, 0.35, box), 500),
+            "0.5 s oriented-box rollout check (the default filter: passages)")
     finally:
         cv2.setNumThreads(threads)
     return rows

@@ -1,7 +1,7 @@
 """Local planner map view, clearance helpers and grid search (``plan_path``), pure numpy.
 
 ``MapView`` holds the boolean layers of one OccupancyMap; ``hazard_distance`` / ``footprint_ok`` /
-``inflated_mask`` measure clearance to its hazard cells (OCCUPIED, NEGATIVE, outside the map);
+``box_footprint_ok`` / ``inflated_mask`` measure clearance to its hazard cells (OCCUPIED, NEGATIVE, outside the map);
 ``clearance_margins`` / ``reachable_clearance`` give the margins the planner, the look-ahead and
 the safety filter share; ``plan_path`` is the ellipse-bounded 8-connected Dijkstra, string pulling
 and corner pushing of step 2 of ``systems.control.local_planner``'s tick.
@@ -17,7 +17,7 @@ from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import dijkstra
 
 from models.go2.params import Go2Params
-from systems.control.planner_config import LocalPlannerConfig
+from systems.control.planner_config import LocalPlannerConfig, passage_radius
 from systems.nputil import column_max, column_min
 from systems.types import FREE, NEGATIVE, OCCUPIED, OccupancyMap
 
@@ -155,6 +155,32 @@ def footprint_ok(view: MapView, pts: np.ndarray, radius: float, margin: float) -
     return ok
 
 
+def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_width: float,
+                     margin: float) -> np.ndarray:
+    """Per pose (x, y, yaw) of a motion starting at ``poses[0]``: True while the oriented box
+    (half extents along the base's x and y) enters no hazard cell. A cell counts as entered when
+    its circumscribed disc (res / sqrt(2) about its centre; conservative) comes closer than
+    ``margin`` to the box; as in ``footprint_ok`` a cell the start pose already touches may stay
+    touched but not deeper (the robot may back out, never push in)."""
+    poses = np.asarray(poses, float).reshape(-1, 3)
+    ok = np.ones(len(poses), bool)
+    res = view.resolution
+    x0, y0 = hazard_squares(view, poses[:, :2], math.hypot(half_length, half_width) + margin + res)
+    if len(x0) == 0:
+        return ok
+    dx = (x0 + 0.5 * res)[None, :] - poses[:, 0:1]
+    dy = (y0 + 0.5 * res)[None, :] - poses[:, 1:2]
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    ex = np.maximum(np.abs(c * dx + s * dy) - half_length, 0.0)
+    ey = np.maximum(np.abs(-s * dx + c * dy) - half_width, 0.0)
+    d = np.sqrt(ex * ex + ey * ey) - res / _SQRT2
+    near = d < margin
+    touched = near[0]
+    bad = near & ~(touched & (d >= d[0] - 1e-9))
+    ok[1:] = ~bad[1:].any(axis=1)
+    return ok
+
+
 def _inflation_kernel(res: float, radius: float) -> np.ndarray:
     """Offsets of the cells whose square lies closer than ``radius`` to the centre cell's centre."""
     n = int(math.ceil(radius / res)) + 1
@@ -286,17 +312,24 @@ def _pool_any(a: np.ndarray, f: int) -> np.ndarray:
 class _Window:
     """Fine rows [r0, r1) x cols [c0, c1) (aligned to the coarse factor f) of the search."""
 
-    def __init__(self, view: MapView, r0, r1, c0, c1, f, radius, unknown_cost):
+    def __init__(self, view: MapView, r0, r1, c0, c1, f, radius, unknown_cost,
+                 turn_radius: float | None = None, passage_cost: float = 0.0):
         self.view, self.r0, self.r1, self.c0, self.c1, self.f = view, r0, r1, c0, c1, f
         infl = inflated_mask(view, r0, r1, c0, c1, radius)
         H, W = view.shape
         unk = np.zeros((r1 - r0, c1 - c0), bool)
         a0, a1, b0, b1 = max(r0, 0), min(r1, H), max(c0, 0), min(c1, W)
         unk[a0 - r0:a1 - r0, b0 - c0:b1 - c0] = view.unknown[a0:a1, b0:b1]
-        # Fine codes for line-of-sight tests: bit 0 = inflated, bit 1 = unknown.
+        # Fine codes for line-of-sight tests: bit 0 = inflated, bit 1 = unknown, bit 2 = passage.
         self.code = infl.astype(np.uint8) | (unk.astype(np.uint8) << 1)
         self.blocked = infl if f == 1 else _pool_any(infl, f)
         self.cost = np.where(unk if f == 1 else _pool_any(unk, f), 1.0 + unknown_cost, 1.0)
+        if turn_radius is not None and turn_radius > radius:
+            # Passage cells (bit 2): the box passes lengthwise but cannot turn in place there.
+            narrow = inflated_mask(view, r0, r1, c0, c1, turn_radius) & ~infl
+            self.code |= narrow.astype(np.uint8) << 2
+            if passage_cost > 0:
+                self.cost = self.cost + passage_cost * (narrow if f == 1 else _pool_any(narrow, f))
         self.cell = view.resolution * f
 
     def coarse_of(self, xy):
@@ -397,7 +430,8 @@ def _search(win: _Window, start: np.ndarray, goal: np.ndarray, cfg: LocalPlanner
 
 def _shorten(path: np.ndarray, win: _Window) -> np.ndarray:
     """Line-of-sight string pulling on the fine grid: a shortcut may not touch an inflated cell
-    (samples every res/8), and may cross unknown cells only where the path it replaces did."""
+    (samples every res/8), and may cross unknown cells, or passage cells (too narrow to turn in),
+    only where the path it replaces did (no corner of open space is cut at the passage radius)."""
     if len(path) <= 2:
         return path
     d = np.diff(path, axis=0)
@@ -406,12 +440,15 @@ def _shorten(path: np.ndarray, win: _Window) -> np.ndarray:
     keep[1:-1] = (np.abs(cross) > 1e-12) | ((d[:-1] * d[1:]).sum(axis=1) <= 0)
     pts = path[keep]  # corners only
     spacing = win.view.resolution / 8
-    unk_v = (win.fine_code(pts) & 2) > 0
-    unk_prefix = np.concatenate([[0], np.cumsum(unk_v)])
+    vcode = win.fine_code(pts)
+    unk_prefix = np.concatenate([[0], np.cumsum((vcode & 2) > 0)])
+    nar_prefix = np.concatenate([[0], np.cumsum((vcode & 4) > 0)])
 
     def visible(i, j):
         code = win.fine_code(segment_samples(pts[i], pts[j], spacing))
         if (code[1:-1] & 1).any():
+            return False
+        if (code & 4).any() and nar_prefix[j + 1] - nar_prefix[i] == 0:
             return False
         return not (code & 2).any() or unk_prefix[j + 1] - unk_prefix[i] > 0
 
@@ -491,7 +528,9 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
         return PathPlan(detail="nonfinite_input")
     res = view.resolution
     f = max(int(round(config.planning_resolution / res)), 1)
-    radius = params.planning_radius + clearance_margins(res, config)[0]
+    m_plan = clearance_margins(res, config)[0]
+    radius = passage_radius(config, params) + m_plan
+    turn_radius = params.planning_radius + m_plan
     H, W = view.shape
     D = float(np.hypot(*(goal - start)))
     slack = 2.0 * max(config.goal_snap_radius, config.start_snap_radius) + 1.0
@@ -519,7 +558,7 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
             window = full
         if window[1] <= window[0] or window[3] <= window[2]:
             continue
-        win = _Window(view, *window, f, radius, config.unknown_cost)
+        win = _Window(view, *window, f, radius, config.unknown_cost, turn_radius, config.passage_cost)
         found = _search(win, start, goal, config, L)
         nodes += found.nodes
         if found.path is not None:

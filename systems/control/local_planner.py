@@ -219,13 +219,26 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         resyncs += 1
     T = config.safety_horizon
     r = params.planning_radius
+    box = None
+    if config.passage_heading_tolerance_deg is not None:
+        box = (0.5 * params.footprint.length, 0.5 * params.footprint.width, config.box_safety_margin)
 
     def filtered(v, a):
-        """Clamp + forward-simulated footprint check; returns (command, acceleration, stopped)."""
+        """Clamp + forward-simulated footprint check; returns (command, acceleration, stopped).
+        With the oriented box, a command whose translation would hit keeps its turn when the turn
+        alone is safe (the robot aligns with a passage before entering it)."""
         cmd = clamp_command(v, params)
         if np.max(np.abs(cmd - v)) > 1e-6:  # a real cut: the reference restarts from rest
             a = np.zeros(3)
-        if not motion_is_safe(view, pose, cmd, T, r):
+        if not motion_is_safe(view, pose, cmd, T, r, box):
+            if box is not None and abs(cmd[2]) > 1e-6:
+                # The box: keep the part of the command that is safe on its own, the turn first
+                # (align with a passage, then enter it), else the translation (slide past the
+                # corner the turn would sweep into).
+                for part in ((0.0, 0.0, 1.0), (1.0, 1.0, 0.0)):
+                    sub = cmd * np.array(part)
+                    if np.abs(sub).max() > 1e-6 and motion_is_safe(view, pose, sub, T, r, box):
+                        return sub, a * np.array(part), False
             return np.zeros(3), np.zeros(3), True
         return cmd, a, False
 
@@ -283,7 +296,7 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
     twists = [np.array([target_B[0], target_B[1], 0.0])]
     if v_ref > 0.05:
         twists.append(ref_v)
-    free = min(free_arc_length(view, pose, tw, reach, r) for tw in twists)
+    free = min(free_arc_length(view, pose, tw, reach, r, box) for tw in twists)
     speed_cap = gain * max(free - lag, 0.0) / T
     out = track_command(target_B, yaw_err, speed_cap, ref_v, ref_a, config, params)
     fault = ""
@@ -298,6 +311,15 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
             and np.all(np.abs(ref_v) <= step)):
         v, a = np.zeros(3), np.zeros(3)  # settled: exact zero instead of a creeping residual
     cmd, a, stopped = filtered(v, a)
+    slide = False
+    if stopped and box is not None and la.point is not None and np.hypot(*target_B) > 1e-3:
+        # The box cannot turn here (a passage, or hemmed in beside furniture): walk to the
+        # look-ahead point without turning (the Go2 is holonomic; backwards at max_reverse_speed),
+        # e.g. back out of a passage the way it came.
+        alt = track_command(target_B, 0.0, speed_cap, ref_v, ref_a, config, params)
+        if alt is not None:
+            cmd, a, stopped = filtered(*alt)
+            slide = not stopped
     if stopped:
         safety_stops += 1
         return done(view, cmd, a, "blocked", "safety_stop", lookahead=la.point,
@@ -310,5 +332,7 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         status, detail = "blocked", f"{la.truncated}_ahead"
     else:
         status, detail = "tracking", f"{la.truncated}_ahead" if la.truncated else plan.detail
+    if slide and status == "tracking":
+        detail = "slide"
     return done(view, cmd, a, status, detail, lookahead=la.point,
                 replan_requested=replan_requested, fault=fault)

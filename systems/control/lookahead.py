@@ -10,7 +10,7 @@ import numpy as np
 
 from models.go2.params import Go2Params
 from systems.control.grid_search import MapView, clearance_margins, hazard_distance, hazard_squares, segment_samples
-from systems.control.planner_config import LocalPlannerConfig
+from systems.control.planner_config import LocalPlannerConfig, passage_radius
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -98,7 +98,7 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
         return LookAhead()
     if len(path) == 1:
         path = np.vstack([path, path])
-    clear_min = params.planning_radius + clearance_margins(view.resolution, config)[1]
+    clear_min = passage_radius(config, params) + clearance_margins(view.resolution, config)[1]
     preferred = max(params.planning_radius + config.path_clearance_margin, clear_min)
     spacing = view.resolution / 2  # path samples (the planner guarantees the path in between)
     chord_spacing = view.resolution / 8  # see clearance_margins

@@ -5,6 +5,7 @@ and the planner's status names (``STATUSES``). The lowest module of the local pl
 
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -50,6 +51,19 @@ class LocalPlannerConfig:
     # planning_radius) accept every planned path (raised to 0.83 * resolution + 5 mm if smaller;
     # see clearance_margins).
     inflation_margin: float = 0.05
+    # deg, narrow passages (issue 14: the leading failure class was doorways and gaps that the
+    # 0.383 m turning disc plus margins cannot pass, though the 0.70 x 0.31 m box fits them
+    # lengthwise). Cells where the turning disc does not fit but the strip the box sweeps moving
+    # at most this far off its own heading does (Footprint.half_extent_across: 0.288 m at 25 deg)
+    # are passable, at passage_cost extra per metre; the oriented-box safety filter holds the
+    # robot to it (a turn that would hit is refused, the tracker aligns first). None: the
+    # turning disc everywhere (the behaviour before this option).
+    passage_heading_tolerance_deg: float | None = 25.0
+    # Extra cost per metre through passage cells (a FREE metre costs 1): wide routes are preferred.
+    passage_cost: float = 1.0
+    # m, the oriented-box safety filter's clearance beyond the 0.70 x 0.31 m box (hazard cells are
+    # taken as their circumscribed discs, up to res (1/sqrt(2) - 1/2) = 1 cm more conservative).
+    box_safety_margin: float = 0.02
     # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
     # where space allows (room for tracking errors before the safety filter would fire).
     path_clearance_margin: float = 0.15
@@ -94,3 +108,13 @@ class LocalPlannerConfig:
     resync_yaw_rate_threshold: float = 0.6
     # m, a robot farther than this from its path triggers a re-plan.
     max_path_deviation: float = 0.75
+
+
+def passage_radius(config: LocalPlannerConfig, params) -> float:
+    """m, the clearance radius (before margins) the planner and the look-ahead require: the
+    half-extent of the box moving at most ``passage_heading_tolerance_deg`` off its heading, or the
+    circumscribed (turning) radius when narrow passages are off. ``params``: Go2Params."""
+    if config.passage_heading_tolerance_deg is None:
+        return float(params.planning_radius)
+    return float(min(params.footprint.half_extent_across(math.radians(config.passage_heading_tolerance_deg)),
+                     params.planning_radius))

@@ -10,7 +10,7 @@ import numpy as np
 import ruckig
 
 from models.go2.params import Go2Params
-from systems.control.grid_search import MapView, footprint_ok
+from systems.control.grid_search import MapView, box_footprint_ok, footprint_ok
 from systems.control.planner_config import LocalPlannerConfig
 
 
@@ -132,14 +132,40 @@ def clamp_command(v: np.ndarray, params: Go2Params) -> np.ndarray:
     return v
 
 
-def motion_is_safe(view: MapView, pose_xy_yaw, twist: np.ndarray, horizon: float,
-                   radius: float) -> bool:
-    """True unless holding ``twist`` for ``horizon`` s makes the footprint disk of ``radius``
-    enter a hazard cell (OCCUPIED, NEGATIVE, outside the map), see ``footprint_ok``. The motion
-    is integrated exactly (arcs) and sampled every resolution / 4 of arc length. ``radius`` is
-    the Go2 footprint's circumscribed radius (``Go2Params.planning_radius``): the disc holds the
-    0.70 x 0.31 m box at every yaw, so a turn in place sweeps nothing outside it."""
+def rollout_poses(pose_xy_yaw, twist: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """(K, 3) world (x, y, yaw) of the base after holding the body twist for each time."""
+    xy = rollout_body_twist(pose_xy_yaw, twist, times)
+    yaw = float(pose_xy_yaw[2]) + float(twist[2]) * np.asarray(times, float)
+    return np.column_stack([xy, yaw])
+
+
+def _box_samples(pose_xy_yaw, twist: np.ndarray, horizon: float, spacing: float, corner: float):
+    """Times sampling a twist held for ``horizon`` so that no point of the box (at most ``corner``
+    from B) moves more than ``spacing`` between samples; returns (poses, per-sample travel)."""
     twist = np.asarray(twist, float)
+    travel = (math.hypot(twist[0], twist[1]) + corner * abs(twist[2])) * horizon
+    n = min(max(int(math.ceil(travel / spacing)), 1), 400)
+    return rollout_poses(pose_xy_yaw, twist, np.linspace(0.0, horizon, n + 1)), travel / n
+
+
+def motion_is_safe(view: MapView, pose_xy_yaw, twist: np.ndarray, horizon: float,
+                   radius: float, box: tuple[float, float, float] | None = None) -> bool:
+    """True unless holding ``twist`` for ``horizon`` s makes the footprint enter a hazard cell
+    (OCCUPIED, NEGATIVE, outside the map). The motion is integrated exactly (arcs) and sampled
+    every resolution / 4 of travel.
+
+    ``box`` = (half_length, half_width, margin): the oriented 0.70 x 0.31 m box itself
+    (``box_footprint_ok``), turns included, so the robot may pass gaps narrower than its turning
+    disc lengthwise but never turn into a wall. None: the disc of ``radius``, the footprint's
+    circumscribed radius (``Go2Params.planning_radius``), which holds the box at every yaw, so a
+    turn in place sweeps nothing outside it."""
+    twist = np.asarray(twist, float)
+    if box is not None:
+        hl, hw, margin = box
+        poses, step = _box_samples(pose_xy_yaw, twist, horizon, 0.25 * view.resolution, math.hypot(hl, hw))
+        if step == 0.0:
+            return True  # not moving
+        return bool(box_footprint_ok(view, poses, hl, hw, margin + 0.5 * step).all())
     dist = math.hypot(twist[0], twist[1]) * horizon
     if dist < 1e-9:
         return True  # rotating in place: the box stays inside its circumscribed disc
@@ -149,9 +175,10 @@ def motion_is_safe(view: MapView, pose_xy_yaw, twist: np.ndarray, horizon: float
 
 
 def free_arc_length(view: MapView, pose_xy_yaw, twist: np.ndarray, max_len: float,
-                    radius: float) -> float:
+                    radius: float, box: tuple[float, float, float] | None = None) -> float:
     """Arc length the footprint can travel along the curve of a constant body ``twist`` before
-    ``motion_is_safe``'s rule (radius ``radius``) fails; ``max_len`` if it never does."""
+    ``motion_is_safe``'s rule (disc of ``radius``, or the oriented ``box``) fails; ``max_len`` if
+    it never does."""
     twist = np.asarray(twist, float)
     speed = math.hypot(twist[0], twist[1])
     if speed < 1e-9 or max_len <= 0:
@@ -159,8 +186,14 @@ def free_arc_length(view: MapView, pose_xy_yaw, twist: np.ndarray, max_len: floa
     spacing = 0.5 * view.resolution
     n = max(int(math.ceil(max_len / spacing)), 1)
     s = np.linspace(0.0, max_len, n + 1)
-    ok = footprint_ok(view, rollout_body_twist(pose_xy_yaw, twist / speed, s), radius,
-                      0.5 * max_len / n)
+    if box is not None:
+        hl, hw, margin = box
+        poses = rollout_poses(pose_xy_yaw, twist / speed, s)
+        turn = math.hypot(hl, hw) * abs(twist[2]) / speed * max_len
+        ok = box_footprint_ok(view, poses, hl, hw, margin + 0.5 * (max_len + turn) / n)
+    else:
+        ok = footprint_ok(view, rollout_body_twist(pose_xy_yaw, twist / speed, s), radius,
+                          0.5 * max_len / n)
     if ok.all():
         return max_len
     return float(max(s[int(np.argmin(ok))] - spacing, 0.0))

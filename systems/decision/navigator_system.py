@@ -84,7 +84,11 @@ def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontie
     if not (np.all(np.isfinite(robot_xy)) and math.isfinite(yaw)):
         return ValueMapOutput(occupancy=occ, robot_xy=robot_xy, robot_yaw=yaw, reason="non-finite pose")
     trav = traversable_mask(occ, params.robot_radius, visited_xy=history_xy)
-    reach = reachable_mask(trav, occ, robot_xy)
+    if params.passage_radius is not None and params.passage_radius < params.robot_radius:
+        # Connected through passages, standing where the robot can turn.
+        reach = reachable_mask(traversable_mask(occ, params.passage_radius, visited_xy=history_xy), occ, robot_xy) & trav
+    else:
+        reach = reachable_mask(trav, occ, robot_xy)
     f_xy = np.array([f.anchor_xy for f in frontiers], float).reshape(-1, 2)
     f_size = np.array([f.size for f in frontiers], float)
     if len(f_xy) and len(history_xy):

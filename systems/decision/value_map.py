@@ -58,6 +58,12 @@ class ValueMapParams:
     # radius 0.383 m + the planner's margins): what the planner reaches. The default is for
     # standalone use (tests, tools) only.
     robot_radius: float = 0.35
+    # m, clearance that *connects* navigable cells (None: robot_radius). The navigator diagram sets
+    # it from the planner's passage radius (the box moving lengthwise, 0.373 m with the margins):
+    # a candidate must have robot_radius of room (the robot turns there) but may lie beyond a
+    # passage only the box fits through lengthwise (issue 14: rooms behind narrow doorways were
+    # no candidates at all).
+    passage_radius: float | None = None
     frontier_snap: float = 1.0  # m, frontier centroids snap to a reachable cell this close
     w_act: float = 1.0  # weight of N(m_act) in the sum
     w_sem: float = 1.0  # weight of N(m_sem)
