@@ -1,5 +1,7 @@
 """Progress monitor (issue 14): blacklists, dwelling, recovery; approach points on every side."""
 
+import dataclasses
+
 import numpy as np
 
 from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
@@ -221,3 +223,59 @@ def test_navigator_without_the_monitor_holds_the_unreachable_goal():
         goals.append(tuple(np.round(goal.xy, 2)))
         assert not spin
     assert len(set(goals)) == 1  # the deadlock of before issue 14
+
+
+def test_target_blacklist_entries_expire_exploration_entries_stay():
+    params = ProgressParams(target_blacklist_ttl=20)
+    st, _ = _run(2, goal=(0.1, 0.0), kind="target", planner="reached", params=params)
+    st, _ = _run(P.stall_decisions, goal=(3.0, 0.0), kind="explore", state=st, params=params)
+    assert {e.kind for e in st.blacklist} == {"target", "explore"}
+    t_at = next(e.at for e in st.blacklist if e.kind == "target")
+    st, _ = _run(20 - (st.decisions - t_at), goal=None, kind="none", state=st, params=params)
+    assert any(e.kind == "target" for e in st.blacklist)  # exactly ttl decisions old: kept
+    st, _ = _run(1, goal=None, kind="none", state=st, params=params)
+    assert [e.kind for e in st.blacklist] == ["explore"]
+    st, _ = _run(200, goal=None, kind="none", state=st, params=params)
+    assert st.blacklist and all(e.kind == "explore" for e in st.blacklist)  # (dwelling adds one)
+    never = ProgressParams(target_blacklist_ttl=None)
+    st, _ = _run(2, goal=(0.1, 0.0), kind="target", planner="reached", params=never)
+    st, _ = _run(300, goal=None, kind="none", state=st, params=never)
+    assert st.blacklist[0].kind == "target" and st.blacklist[0].reason == "reached_no_stop"  # kept
+
+
+def test_navigator_stops_ping_ponging_between_two_waypoints():
+    """Two exploration waypoints whose values flip each time the robot heads for one (the robot
+    never reaches either): after max_goal_abandons give-ups a waypoint is not chosen again."""
+    from systems.control.local_planner import PlannerStatus
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
+    from systems.decision.value_map import Candidates
+
+    base = _navigator_inputs()
+    xy = np.array([[5.0, 1.0], [1.0, 5.0], [3.0, 3.0]])
+    cand = Candidates(xy=xy, is_frontier=np.ones(3, bool), distance=np.linalg.norm(xy - base.robot_xy, axis=1))
+    params = NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all")
+    assert params.max_goal_abandons == 2
+    st, chosen = NavigatorState(), []
+    for k in range(12):
+        held = st.selector.goal_xy
+        j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
+        m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])  # the other one wins
+        vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand,
+                                                                     m_bar=np.array(m)))
+        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k,
+                                     planner=PlannerStatus(status="tracking"))
+        chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
+    assert chosen[:4] == [0, 1, 0, 1], chosen  # the flip
+    assert set(chosen[4:]) == {1}, chosen  # waypoint 0, given up twice, is not chosen again
+    assert len(st.abandoned_goals) == 3
+    off = NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all", max_goal_abandons=10**6)
+    st, chosen = NavigatorState(), []
+    for k in range(8):
+        held = st.selector.goal_xy
+        j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
+        m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])
+        vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand, m_bar=np.array(m)))
+        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=off, time=0.5 * k,
+                                     planner=PlannerStatus(status="tracking"))
+        chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
+    assert chosen == [0, 1] * 4  # without the rule: the loop of calibration occlusion:5004

@@ -276,6 +276,11 @@ class NavigatorParams:
     # frontier that does not clear when reached, e.g. under furniture, must not trap the robot)
     reached_exclusion_radius: float = 0.75
     max_reached_goals: int = 64
+    # An exploration waypoint given up for another before it was reached this many times (within
+    # reached_exclusion_radius) is not chosen again: two waypoints whose values flip as the robot
+    # moves between them (issue 14, calibration occlusion:5004: 250 steps of ping-pong between two
+    # frontiers 2.9 m apart) are a loop no progress monitor sees (the robot moves all the time).
+    max_goal_abandons: int = 2
     # A base displacement between two decisions larger than this is a localisation fault (the Go2
     # moves ≤ 0.25 m per 0.5 s step): the decision is skipped (goal held, no STOP) and counted.
     pose_jump_threshold: float = 1.0  # m
@@ -309,6 +314,7 @@ class NavigatorState:
     last_goal: NavigationGoal | None = None
     hold_decisions: int = 0  # decisions spent waiting for imagination (wait mode)
     reached_goals: tuple = ()  # exploration waypoints reached so far (bounded); not chosen again
+    abandoned_goals: tuple = ()  # exploration waypoints given up before they were reached (bounded)
     first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
     progress: ProgressState = dataclasses.field(default_factory=ProgressState)
 
@@ -427,6 +433,10 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         rg = np.asarray(st.reached_goals, float)
         d = np.sqrt(((cand.xy[:, None, :] - rg[None, :, :]) ** 2).sum(-1)).min(1)
         excluded = d <= params.reached_exclusion_radius
+    if len(st.abandoned_goals) >= params.max_goal_abandons and len(cand.xy):
+        ag = np.asarray(st.abandoned_goals, float)
+        n_ab = (np.sqrt(((cand.xy[:, None, :] - ag[None, :, :]) ** 2).sum(-1)) <= params.reached_exclusion_radius).sum(1)
+        excluded |= n_ab >= params.max_goal_abandons
     if st.progress.blacklist and len(cand.xy):
         excluded |= blacklist_mask(st.progress, cand.xy, "explore", params.progress.blacklist_radius)
     if excluded.all():
@@ -465,6 +475,11 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
                                           closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),
                                           is_frontier=cand.is_frontier)
+    if (prev.goal_kind == "explore" and prev.goal_xy is not None
+            and np.linalg.norm(prev.goal_xy - vm.robot_xy) > params.selector.reach_radius
+            and sel_state.goal_kind == "explore" and sel_state.goal_xy is not None
+            and np.linalg.norm(sel_state.goal_xy - prev.goal_xy) > params.selector.match_radius):
+        st.abandoned_goals = (st.abandoned_goals + (tuple(float(v) for v in prev.goal_xy),))[-params.max_reached_goals:]
     st.selector = sel_state
     st.last_decision = decision
     if decision.stop:

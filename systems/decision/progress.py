@@ -44,6 +44,11 @@ class ProgressParams:
     reached_radius: float = 0.3  # m: a target approach point this close is reached (planner tolerance 0.2 + 0.1)
     blacklist_radius: float = 0.6  # m around a blacklisted goal that is excluded
     max_blacklist: int = 96  # entries kept (oldest dropped)
+    # Decisions after which a target / approach / closest-point entry is forgotten (None: never):
+    # the map has grown since (calibration occlusion:5021: every approach point of a backpack behind
+    # a divider was blacklisted by step 88; seen again from elsewhere at step 230, 1 m from the
+    # success region, it was never approached again). Exploration entries stay.
+    target_blacklist_ttl: int | None = 80
     dwell_decisions: int = 40  # window (20 s) of the dwelling test
     dwell_radius_m: float = 0.6  # m: all positions of the window within this of their mean = dwelling
     recovery_after_stalls: int = 2  # stalls without recovery_reset_m of displacement start a recovery
@@ -60,6 +65,7 @@ class BlacklistEntry:
     xy: tuple  # (x, y) world m
     kind: str  # "explore" | "target" (a target or approach goal) | "closest" (the closest-point hold)
     reason: str  # "unreachable" | "blocked" | "no_progress" | "reached_no_stop" | "dwell"
+    at: int = 0  # ProgressState.decisions when it was blacklisted
 
 
 @dataclasses.dataclass(kw_only=True, frozen=True)
@@ -78,6 +84,7 @@ class ProgressState:
     stalls: int = 0  # stalls since the last recovery / reset
     stall_anchor: tuple | None = None  # position at the first of those stalls
     recovery_spin: int = 0  # decisions of turning left
+    decisions: int = 0  # decisions watched (the monitor's clock)
     backoff_goal: tuple | None = None
     backoff_left: int = 0
     trail: tuple = ()  # own positions, trail_spacing_m apart, newest last
@@ -114,7 +121,7 @@ def blacklist_mask(state: ProgressState, xy: np.ndarray, kind: str, radius: floa
 
 def _blacklist(state: ProgressState, xy, kind: str, reason: str, params: ProgressParams) -> ProgressState:
     kind = {"approach": "target", "target": "target", "closest": "closest"}.get(kind, "explore")
-    entry = BlacklistEntry(xy=(float(xy[0]), float(xy[1])), kind=kind, reason=reason)
+    entry = BlacklistEntry(xy=(float(xy[0]), float(xy[1])), kind=kind, reason=reason, at=state.decisions)
     return dataclasses.replace(state, blacklist=_push(state.blacklist, entry, params.max_blacklist),
                                blacklisted=state.blacklisted + 1)
 
@@ -167,7 +174,11 @@ def update_progress(state: ProgressState, *, robot_xy, goal_xy, goal_kind: str, 
     if not np.all(np.isfinite(robot_xy)):
         return state, ProgressVerdict()
     rxy = (float(robot_xy[0]), float(robot_xy[1]))
-    st = state
+    st = dataclasses.replace(state, decisions=state.decisions + 1)
+    ttl = params.target_blacklist_ttl
+    if ttl is not None and any(e.kind != "explore" and st.decisions - e.at > ttl for e in st.blacklist):
+        st = dataclasses.replace(st, blacklist=tuple(e for e in st.blacklist
+                                                     if e.kind == "explore" or st.decisions - e.at <= ttl))
     if not st.trail or np.hypot(rxy[0] - st.trail[-1][0], rxy[1] - st.trail[-1][1]) >= params.trail_spacing_m:
         st = dataclasses.replace(st, trail=_push(st.trail, rxy, params.max_trail))
     # A recovery in progress: turn, then back off.
