@@ -6,7 +6,8 @@
         --out docs/results/v3/calibration/sweep_value_map.jsonl [--workers 2]
 
 Each config overrides fields of the variant's NavigatorConfig: ``vm.NAME`` (ValueMapParams),
-``nav.NAME`` (NavigatorParams), ``_variant`` (default no_imagination). One JSON line per episode
+``nav.NAME`` (NavigatorParams), ``prog.NAME`` (ProgressParams), ``plan.NAME`` (LocalPlannerConfig),
+``_variant`` (default no_imagination). One JSON line per episode
 (name, seed, outcome, steps, spl, first sighting); lines already in --out are skipped (resumable).
 Seeds must lie in the calibration range (scenes/seeds.py, 5000-5999): tuning on evaluation seeds is
 refused. Prints SR per config and paired wins / losses against the first config.
@@ -35,11 +36,15 @@ def _run(job):
     variant = overrides.pop("_variant", "no_imagination")
     nav = navigator_config_for_variant(variant)
     vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
-    npar = dataclasses.replace(nav.navigator, **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
+    prog = dataclasses.replace(nav.navigator.progress, **{k[5:]: v for k, v in overrides.items() if k.startswith("prog.")})
+    npar = dataclasses.replace(nav.navigator, progress=prog,
+                               **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
+    plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
     r = run_episode(generate(fam, seed), EpisodeConfig(variant=variant, navigator=dataclasses.replace(
-        nav, value_map=vm, navigator=npar), max_steps=steps))
+        nav, value_map=vm, navigator=npar, planner=plan), max_steps=steps))
     return dict(name=name, seed=seed, outcome=r["outcome"], steps=r["steps"], spl=r["spl"],
-                seen=r["first_target_sighting_step"], message=r.get("message", ""))
+                seen=r["first_target_sighting_step"], message=r.get("message", ""),
+                failure_class=r.get("failure_class", ""), collisions=r.get("collisions"))
 
 
 def summarise(lines: list[dict]) -> str:

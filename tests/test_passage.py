@@ -122,3 +122,27 @@ def test_value_map_reaches_a_room_behind_a_passage():
     occ_c = np.argwhere(occ.cells == OCCUPIED)
     for r, c in np.argwhere(vm.reachable)[::7]:
         assert np.hypot(*(occ_c - (r, c)).T).min() * RES > full - 0.02  # cv2 DIST_L2 mask 5 is approximate
+
+
+def test_turns_in_place_only_where_the_box_can_turn():
+    """The planner reports whether the box can turn at its pose; the navigator's look-around (which
+    bypasses the planner's safety filter) only turns there."""
+    from systems.control.local_planner import PlannerMemory, PlannerStatus, local_planner_update
+    from systems.control.planner_config import NavigationGoal
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
+    from tests.test_progress import _navigator_inputs
+
+    occ = gap_map(0.75)
+    status = {}
+    for name, xy in (("open", [1.5, 2.0]), ("in_gap", [3.05, 2.0])):
+        mem = local_planner_update(PlannerMemory(), occupancy=occ, pose=np.array([*xy, 0.0]), base_velocity=np.zeros(3),
+                                   goal=NavigationGoal(xy=np.array([4.8, 2.0]), timestamp=0.0), time=0.0,
+                                   config=CONFIG, params=PARAMS)
+        status[name] = mem.status
+    assert status["open"].turn_clear and not status["in_gap"].turn_clear
+    vm = _navigator_inputs()
+    params = NavigatorParams(initial_spin_decisions=3)
+    for clear, expect in ((True, True), (False, False)):
+        st, _, spin = navigator_step(NavigatorState(), vm=vm, favm=None, detections=[], params=params, time=0.0,
+                                     planner=PlannerStatus(status="idle", turn_clear=clear))
+        assert spin is expect

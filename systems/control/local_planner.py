@@ -62,7 +62,7 @@ import math
 import numpy as np
 
 from models.go2.params import Go2Params
-from systems.control.grid_search import MapView, PathPlan, make_map_view, map_key, plan_path
+from systems.control.grid_search import MapView, PathPlan, hazard_distance, make_map_view, map_key, plan_path
 from systems.control.lookahead import select_lookahead
 from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.control.tracking import (brake_command, clamp_command, free_arc_length, motion_is_safe, track_command,
@@ -103,6 +103,10 @@ class PlannerStatus:
     faults: dict = dataclasses.field(default_factory=dict)
     # Ticks on which the safety filter replaced the command by zero.
     safety_stops: int = 0
+    # Whether a turn in place at this tick's pose keeps the box clear: no OCCUPIED / NEGATIVE cell
+    # within the circumscribed radius + box_safety_margin (the navigator's look-around and
+    # recovery turns bypass this planner, so they ask; True when unknown: no map or pose).
+    turn_clear: bool = True
     # Ticks on which the tracker was re-synchronised to the measured velocity.
     resyncs: int = 0
     # Number of path searches so far.
@@ -165,8 +169,13 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         dist = math.nan
         if goal_xy is not None and _pose_ok(pose):
             dist = float(np.hypot(*(np.asarray(pose, float)[:2] - goal_xy)))
+        turn_clear = True
+        if view is not None and _pose_ok(pose):
+            reach = params.planning_radius + config.box_safety_margin
+            p0 = np.asarray(pose, float)[None, :2]
+            turn_clear = bool(hazard_distance(view, p0, reach + 0.01)[0] >= reach)
         status_out = PlannerStatus(
-            status=status, detail=detail,
+            status=status, detail=detail, turn_clear=turn_clear,
             path=frozen(plan.path) if has_plan else frozen(np.zeros((0, 2))),
             lookahead=frozen(lookahead), goal_xy=frozen(goal_xy), distance_to_goal=dist,
             command=cmd, faults=faults, safety_stops=safety_stops, resyncs=resyncs,

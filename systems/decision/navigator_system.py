@@ -399,7 +399,10 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         held = st.last_goal or NavigationGoal(xy=None, stop=False, timestamp=time)
         return st, dataclasses.replace(held, stop=False), False
     st.last_robot_xy = xy.copy()
-    if st.spin_remaining > 0 and targets is None:
+    # Turns in place bypass the planner's safety filter: only where the box can turn (the planner
+    # passes gaps lengthwise that it cannot turn in).
+    turn_ok = planner is None or bool(getattr(planner, "turn_clear", True))
+    if st.spin_remaining > 0 and targets is None and turn_ok:
         st.spin_remaining -= 1
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
     st.spin_remaining = 0
@@ -409,7 +412,8 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         st.progress, robot_xy=xy, goal_xy=prev_goal, goal_kind=st.selector.goal_kind,
         planner_status=planner.status if planner is not None else "",
         stopped=st.stop_votes > 0 or params.policy == "random",
-        can_turn=planner is None or planner.detail not in ("start_blocked", "start_snapped"), params=params.progress)
+        can_turn=turn_ok and (planner is None or planner.detail not in ("start_blocked", "start_snapped")),
+        params=params.progress)
     if verdict.spin:
         st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
         st.selector = dataclasses.replace(st.selector, goal_kind="recovery", goal_xy=None)
