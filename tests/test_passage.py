@@ -44,9 +44,11 @@ def test_half_extent_across_by_hand():
     assert fp.half_extent_across(0.0) == pytest.approx(0.155)
     assert fp.half_extent_across(math.radians(25)) == pytest.approx(0.5 * (0.70 * math.sin(math.radians(25)) + 0.31 * math.cos(math.radians(25))))
     assert fp.half_extent_across(math.radians(25)) == pytest.approx(0.2883, abs=1e-4)
+    assert fp.half_extent_across(math.radians(20)) == pytest.approx(0.2654, abs=1e-4)
     assert fp.half_extent_across(math.pi / 2) == pytest.approx(0.35)
     assert fp.half_extent_across(math.radians(66)) <= fp.circumscribed_radius + 1e-12
-    assert passage_radius(CONFIG, PARAMS) == pytest.approx(0.2883, abs=1e-4)
+    assert CONFIG.passage_heading_tolerance_deg == 20.0
+    assert passage_radius(CONFIG, PARAMS) == pytest.approx(0.2654, abs=1e-4)
     assert passage_radius(DISC, PARAMS) == pytest.approx(PARAMS.planning_radius)
 
 

@@ -331,6 +331,8 @@ class _Window:
             if passage_cost > 0:
                 self.cost = self.cost + passage_cost * (narrow if f == 1 else _pool_any(narrow, f))
         self.cell = view.resolution * f
+        # Coarse passage cells (the box cannot turn there): a snapped goal avoids them.
+        self.narrow = ((self.code & 4) > 0) if f == 1 else _pool_any((self.code & 4) > 0, f)
 
     def coarse_of(self, xy):
         rr, cc = self.view.cell_of(xy)
@@ -412,6 +414,9 @@ def _search(win: _Window, start: np.ndarray, goal: np.ndarray, cfg: LocalPlanner
         near = d <= cfg.goal_snap_radius
         if not near.any():
             return _Found(None, math.inf, None, "goal_unreachable", len(rr))
+        turnable = near & ~win.narrow[rr[reached], cc[reached]]
+        if turnable.any():
+            near = turnable  # a snapped goal where the box can turn, if there is one
         score = np.where(near, d + 1e-3 * dist[reached], np.inf)
         g = int(reached[int(np.argmin(score))])
         goal_used = win.coarse_centre(rr[g], cc[g])

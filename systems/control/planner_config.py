@@ -54,16 +54,18 @@ class LocalPlannerConfig:
     # deg, narrow passages (issue 14: the leading failure class was doorways and gaps that the
     # 0.383 m turning disc plus margins cannot pass, though the 0.70 x 0.31 m box fits them
     # lengthwise). Cells where the turning disc does not fit but the strip the box sweeps moving
-    # at most this far off its own heading does (Footprint.half_extent_across: 0.288 m at 25 deg)
+    # at most this far off its own heading does (Footprint.half_extent_across: 0.265 m at 20 deg)
     # are passable, at passage_cost extra per metre; the oriented-box safety filter holds the
     # robot to it (a turn that would hit is refused, the tracker aligns first). None: the
     # turning disc everywhere (the behaviour before this option).
-    passage_heading_tolerance_deg: float | None = 25.0
+    passage_heading_tolerance_deg: float | None = 20.0
     # Extra cost per metre through passage cells (a FREE metre costs 1): wide routes are preferred.
     passage_cost: float = 1.0
     # m, the oriented-box safety filter's clearance beyond the 0.70 x 0.31 m box (hazard cells are
     # taken as their circumscribed discs, up to res (1/sqrt(2) - 1/2) = 1 cm more conservative).
-    box_safety_margin: float = 0.02
+    # It covers the base's response lag: a zeroed command still coasts v * tau = 0.5 m/s * 0.1 s
+    # = 5 cm (at 0.02 m the calibration runs counted twice the contacts of the disc filter).
+    box_safety_margin: float = 0.06
     # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
     # where space allows (room for tracking errors before the safety filter would fire).
     path_clearance_margin: float = 0.15

@@ -59,7 +59,7 @@ class ValueMapParams:
     # standalone use (tests, tools) only.
     robot_radius: float = 0.35
     # m, clearance that *connects* navigable cells (None: robot_radius). The navigator diagram sets
-    # it from the planner's passage radius (the box moving lengthwise, 0.373 m with the margins):
+    # it from the planner's passage radius (the box moving lengthwise, 0.350 m with the margins):
     # a candidate must have robot_radius of room (the robot turns there) but may lie beyond a
     # passage only the box fits through lengthwise (issue 14: rooms behind narrow doorways were
     # no candidates at all).
