@@ -148,3 +148,18 @@ def test_turns_in_place_only_where_the_box_can_turn():
         st, _, spin = navigator_step(NavigatorState(), vm=vm, favm=None, detections=[], params=params, time=0.0,
                                      planner=PlannerStatus(status="idle", turn_clear=clear))
         assert spin is expect
+
+
+def test_a_box_within_its_margin_of_a_wall_may_slide_along_it_and_back_out_not_push_in():
+    cells = np.full((60, 80), FREE, np.uint8)
+    cells[:, 40:] = OCCUPIED  # wall face at x = 2.0
+    view, _ = make_map_view(make_map(cells))
+    m = CONFIG.box_safety_margin
+    edge = 2.025 - RES / math.sqrt(2)
+    pose = np.array([edge - HW - 0.5 * m, 1.5, math.pi / 2])  # side-on, half the margin from the wall
+    box = (HL, HW, m)
+    r = PARAMS.planning_radius
+    assert motion_is_safe(view, pose, np.array([0.2, 0.0, 0.0]), 0.5, r, box)  # along the wall (body x = world y)
+    assert motion_is_safe(view, pose, np.array([0.0, 0.1, 0.0]), 0.5, r, box)  # away (body +y = world -x)
+    assert not motion_is_safe(view, pose, np.array([0.0, -0.05, 0.0]), 0.5, r, box)  # into the wall
+    assert not motion_is_safe(view, pose, np.array([0.0, 0.0, 0.5]), 0.5, r, box)  # turning sweeps the nose in

@@ -158,10 +158,13 @@ def footprint_ok(view: MapView, pts: np.ndarray, radius: float, margin: float) -
 def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_width: float,
                      margin: float) -> np.ndarray:
     """Per pose (x, y, yaw) of a motion starting at ``poses[0]``: True while the oriented box
-    (half extents along the base's x and y) enters no hazard cell. A cell counts as entered when
-    its circumscribed disc (res / sqrt(2) about its centre; conservative) comes closer than
-    ``margin`` to the box; as in ``footprint_ok`` a cell the start pose already touches may stay
-    touched but not deeper (the robot may back out, never push in)."""
+    (half extents along the base's x and y) keeps ``margin`` from every hazard cell, each taken as
+    its circumscribed disc (res / sqrt(2) about its centre; conservative). A start pose already
+    closer than ``margin`` may move on while its clearance (to the nearest cell) never drops below
+    the start's: it may back out or slide along a wall, never push in. (A per-cell rule, as in
+    ``footprint_ok``, refused every slide along a wall the box had come within its margin of:
+    each step brings new cells of the wall within the margin, so a robot hemmed in on two sides
+    could neither turn nor move, calibration occlusion:5000.)"""
     poses = np.asarray(poses, float).reshape(-1, 3)
     ok = np.ones(len(poses), bool)
     res = view.resolution
@@ -173,11 +176,9 @@ def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
     ex = np.maximum(np.abs(c * dx + s * dy) - half_length, 0.0)
     ey = np.maximum(np.abs(-s * dx + c * dy) - half_width, 0.0)
-    d = np.sqrt(ex * ex + ey * ey) - res / _SQRT2
-    near = d < margin
-    touched = near[0]
-    bad = near & ~(touched & (d >= d[0] - 1e-9))
-    ok[1:] = ~bad[1:].any(axis=1)
+    clear = (np.sqrt(ex * ex + ey * ey) - res / _SQRT2).min(axis=1)
+    floor = min(margin, float(clear[0])) - 1e-9
+    ok[1:] = clear[1:] >= floor
     return ok
 
 

@@ -32,9 +32,14 @@ One control tick (``local_planner_update``, 20 Hz) goes:
    (straight line to the target, arc of the current twist) stays free.
 5. **Safety filter** (always last): clamp to the Go2 limits and ``navigation_speed``; then
    forward-simulate the command for ``safety_horizon`` (0.5 s) as a constant body twist (exact
-   arcs) and command zero if the footprint's circumscribed disc (``planning_radius``, 0.383 m:
-   it holds the 0.70 x 0.31 m box at every yaw) would enter an OCCUPIED or NEGATIVE cell
-   (or a cell outside the map). UNKNOWN cells are *not* hazards here (the robot's surroundings,
+   arcs) and refuse it if the oriented 0.70 x 0.31 m box (+ ``box_safety_margin``; turns
+   included) would enter an OCCUPIED or NEGATIVE cell (or a cell outside the map). A refused
+   command keeps its turn alone or its translation alone where that is safe, else the robot
+   slides to the look-ahead point without turning, else it stops. (With
+   ``passage_heading_tolerance_deg = None``: the circumscribed disc, ``planning_radius`` 0.383 m,
+   which holds the box at every yaw, and the planner inflates by it everywhere; with passages on,
+   step 2 inflates by the passage radius and charges ``passage_cost`` where the disc does not
+   fit.) UNKNOWN cells are *not* hazards here (the robot's surroundings,
    including the ground under it, are often unseen; the look-ahead rule keeps the executed path
    in known free space instead). A footprint that already overlaps a hazard cell may back out
    but never push deeper into it, nor touch another one.
@@ -62,7 +67,8 @@ import math
 import numpy as np
 
 from models.go2.params import Go2Params
-from systems.control.grid_search import MapView, PathPlan, hazard_distance, make_map_view, map_key, plan_path
+from systems.control.grid_search import (MapView, PathPlan, hazard_distance, hazard_squares, make_map_view, map_key,
+                                         plan_path)
 from systems.control.lookahead import select_lookahead
 from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.control.tracking import (brake_command, clamp_command, free_arc_length, motion_is_safe, track_command,
@@ -145,6 +151,21 @@ class PlannerMemory:
 def _pose_ok(pose) -> bool:
     p = np.asarray(pose, float)
     return p.shape == (3,) and bool(np.all(np.isfinite(p)))
+
+
+def _away_from_nearest_hazard(view: MapView, xy: np.ndarray, yaw: float, reach: float) -> np.ndarray | None:
+    """Unit body-frame direction from the nearest hazard cell centre within ``reach`` to ``xy``."""
+    x0, y0 = hazard_squares(view, xy[None], reach)
+    if len(x0) == 0:
+        return None
+    c = np.column_stack([x0, y0]) + 0.5 * view.resolution
+    k = int(np.argmin(np.linalg.norm(c - xy, axis=1)))
+    d = xy - c[k]
+    n = float(np.hypot(*d))
+    if n < 1e-9:
+        return None
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([cy * d[0] + sy * d[1], -sy * d[0] + cy * d[1]]) / n
 
 
 def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | None, pose,
@@ -329,6 +350,15 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         if alt is not None:
             cmd, a, stopped = filtered(*alt)
             slide = not stopped
+        if stopped:
+            # Hemmed in: step straight away from the nearest hazard cell (clearance grows, so the
+            # filter accepts it); the next ticks re-plan from there.
+            away = _away_from_nearest_hazard(view, p, yaw, params.planning_radius + config.box_safety_margin)
+            if away is not None:
+                alt = track_command(0.3 * away, 0.0, config.escape_speed, ref_v, ref_a, config, params)
+                if alt is not None:
+                    cmd, a, stopped = filtered(*alt)
+                    slide = not stopped
     if stopped:
         safety_stops += 1
         return done(view, cmd, a, "blocked", "safety_stop", lookahead=la.point,

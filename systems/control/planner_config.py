@@ -66,6 +66,9 @@ class LocalPlannerConfig:
     # It covers the base's response lag: a zeroed command still coasts v * tau = 0.5 m/s * 0.1 s
     # = 5 cm (at 0.02 m the calibration runs counted twice the contacts of the disc filter).
     box_safety_margin: float = 0.06
+    # m/s, speed of the last-resort step straight away from the nearest hazard when the box can
+    # neither follow its command, nor turn, nor slide to the look-ahead (hemmed in).
+    escape_speed: float = 0.15
     # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
     # where space allows (room for tracking errors before the safety filter would fire).
     path_clearance_margin: float = 0.15
