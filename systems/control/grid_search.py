@@ -161,7 +161,8 @@ def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_
     (half extents along the base's x and y) keeps ``margin`` from every hazard cell, each taken as
     its circumscribed disc (res / sqrt(2) about its centre; conservative). A start pose already
     closer than ``margin`` may move on while its clearance (to the nearest cell) never drops below
-    the start's: it may back out or slide along a wall, never push in. (A per-cell rule, as in
+    the start's and no cell gets overlapped that was not, or deeper than it was: it may back out or
+    slide along a wall, never push in. (A per-cell rule, as in
     ``footprint_ok``, refused every slide along a wall the box had come within its margin of:
     each step brings new cells of the wall within the margin, so a robot hemmed in on two sides
     could neither turn nor move, calibration occlusion:5000.)"""
@@ -176,9 +177,12 @@ def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
     ex = np.maximum(np.abs(c * dx + s * dy) - half_length, 0.0)
     ey = np.maximum(np.abs(-s * dx + c * dy) - half_width, 0.0)
-    clear = (np.sqrt(ex * ex + ey * ey) - res / _SQRT2).min(axis=1)
+    d = np.sqrt(ex * ex + ey * ey) - res / _SQRT2
+    clear = d.min(axis=1)
     floor = min(margin, float(clear[0])) - 1e-9
-    ok[1:] = clear[1:] >= floor
+    # ... and no cell is overlapped that was not at the start, none deeper than at the start.
+    no_deeper = (d[1:] >= np.minimum(d[0], 0.0)[None, :] - 1e-9).all(axis=1)
+    ok[1:] = (clear[1:] >= floor) & no_deeper
     return ok
 
 

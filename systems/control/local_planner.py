@@ -342,7 +342,8 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         v, a = np.zeros(3), np.zeros(3)  # settled: exact zero instead of a creeping residual
     cmd, a, stopped = filtered(v, a)
     slide = False
-    if stopped and box is not None and la.point is not None and np.hypot(*target_B) > 1e-3:
+    if (stopped and box is not None and config.slide_fallback and la.point is not None
+            and np.hypot(*target_B) > 1e-3):
         # The box cannot turn here (a passage, or hemmed in beside furniture): walk to the
         # look-ahead point without turning (the Go2 is holonomic; backwards at max_reverse_speed),
         # e.g. back out of a passage the way it came.

@@ -59,13 +59,20 @@ class LocalPlannerConfig:
     # robot to it (a turn that would hit is refused, the tracker aligns first). None: the
     # turning disc everywhere (the behaviour before this option).
     passage_heading_tolerance_deg: float | None = 20.0
-    # Extra cost per metre through passage cells (a FREE metre costs 1): wide routes are preferred.
-    passage_cost: float = 1.0
+    # Extra cost per metre through passage cells (a FREE metre costs 1): passages only where they are
+    # needed (a doorway's ~0.5 m of passage cells adds ~5 m; a detour through open space up to 11x
+    # as long is preferred). Calibration occlusion 5000-5059: 43/60 at 10 vs 41/59 at 1.0 (the robot
+    # squeezed past furniture it then could not turn beside).
+    passage_cost: float = 10.0
     # m, the oriented-box safety filter's clearance beyond the 0.70 x 0.31 m box (hazard cells are
     # taken as their circumscribed discs, up to res (1/sqrt(2) - 1/2) = 1 cm more conservative).
     # It covers the base's response lag: a zeroed command still coasts v * tau = 0.5 m/s * 0.1 s
     # = 5 cm (at 0.02 m the calibration runs counted twice the contacts of the disc filter).
     box_safety_margin: float = 0.06
+    # With the box: when a command, its turn alone and its translation alone are all refused, slide
+    # to the look-ahead point without turning, else step away from the nearest hazard. Both move
+    # the robot where its camera does not look (sideways, backwards): unseen low objects are hit.
+    slide_fallback: bool = True
     # m/s, speed of the last-resort step straight away from the nearest hazard when the box can
     # neither follow its command, nor turn, nor slide to the look-ahead (hemmed in).
     escape_speed: float = 0.15
