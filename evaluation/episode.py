@@ -385,6 +385,7 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
             faults[f"imagination.{k}"] = int(v)
         out["is_oracle"] = bool(out.get("is_oracle", False) or ist.is_oracle)
     out["planner_safety_stops"] = int(getattr(planner, "safety_stops", 0))
+    out["planner_maneuvers"] = {k: int(v) for k, v in dict(getattr(planner, "maneuvers", {}) or {}).items()}
     out["planner_last_status"] = getattr(planner, "status", "")
     out["map_primitives"] = int(getattr(stats, "n_primitives", 0))
 

@@ -8,7 +8,8 @@
 Each config overrides fields of the variant's NavigatorConfig: ``vm.NAME`` (ValueMapParams),
 ``nav.NAME`` (NavigatorParams), ``prog.NAME`` (ProgressParams), ``plan.NAME`` (LocalPlannerConfig),
 ``_variant`` (default no_imagination). One JSON line per episode
-(name, seed, outcome, steps, spl, first sighting); lines already in --out are skipped (resumable).
+(name, seed, outcome, steps, spl, first sighting, failure class); with --traces DIR each episode's
+trace is kept there for the inspector; lines already in --out are skipped (resumable).
 Seeds must lie in the calibration range (scenes/seeds.py, 5000-5999): tuning on evaluation seeds is
 refused. Prints SR per config and paired wins / losses against the first config.
 """
@@ -25,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
 def _run(job):
-    fam, seed, name, overrides, steps = job
+    fam, seed, name, overrides, steps, trace_dir = job
     import torch  # noqa: PLC0415 - worker process
 
     torch.set_num_threads(1)
@@ -40,11 +41,24 @@ def _run(job):
     npar = dataclasses.replace(nav.navigator, progress=prog,
                                **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
     plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
+    from evaluation.failures import classify  # noqa: PLC0415
+    from evaluation.trace import write_atomic  # noqa: PLC0415
+
     r = run_episode(generate(fam, seed), EpisodeConfig(variant=variant, navigator=dataclasses.replace(
-        nav, value_map=vm, navigator=npar, planner=plan), max_steps=steps))
-    return dict(name=name, seed=seed, outcome=r["outcome"], steps=r["steps"], spl=r["spl"],
+        nav, value_map=vm, navigator=npar, planner=plan), max_steps=steps, trace=True))
+    trace = r.pop("trace", None)
+    line = dict(name=name, seed=seed, outcome=r["outcome"], steps=r["steps"], spl=r["spl"],
                 seen=r["first_target_sighting_step"], message=r.get("message", ""),
-                failure_class=r.get("failure_class", ""), collisions=r.get("collisions"))
+                failure_class=classify(r, trace), collisions=r.get("collisions"),
+                path_length_m=r.get("path_length_m"), maneuvers=r.get("planner_maneuvers"))
+    if trace_dir and trace is not None:
+        write_atomic(Path(trace_dir) / trace_name(fam, name, seed), trace.to_bytes())
+    return line
+
+
+def trace_name(family: str, name: str, seed: int) -> str:
+    """The file name of a calibration episode's trace under --traces."""
+    return f"{family}_{seed:04d}__{name}.npz"
 
 
 def summarise(lines: list[dict]) -> str:
@@ -55,8 +69,9 @@ def summarise(lines: list[dict]) -> str:
     out = []
     for n in names:
         v = by[n]
+        classes = collections.Counter(r.get("failure_class") or "?" for r in v.values() if r["outcome"] != "success")
         out.append(f"{n}: n={len(v)} SR={sum(r['outcome'] == 'success' for r in v.values())}/{len(v)} "
-                   f"false_stop={sum(r['outcome'] == 'false_stop' for r in v.values())}")
+                   f"false_stop={sum(r['outcome'] == 'false_stop' for r in v.values())} failures={dict(classes)}")
     ref = names[0] if names else None
     for n in names[1:]:
         common = set(by[n]) & set(by[ref])
@@ -76,6 +91,8 @@ def main(argv=None) -> int:
     ap.add_argument("--configs", required=True, help="JSON {name: {override: value}}")
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--traces", type=Path, default=None,
+                    help="folder for each episode's trace (npz; figures: evaluation.inspect.inspect_figure)")
     a = ap.parse_args(argv)
     try:
         lo, hi = (int(x) for x in a.seeds.split("-"))
@@ -91,7 +108,7 @@ def main(argv=None) -> int:
     if a.out.exists():
         done = [json.loads(line) for line in a.out.read_text().splitlines() if line.strip()]
     have = {(d["name"], d["seed"]) for d in done}
-    jobs = [(a.family, s, n, ov, a.max_steps) for n, ov in configs.items() for s in seeds if (n, s) not in have]
+    jobs = [(a.family, s, n, ov, a.max_steps, str(a.traces) if a.traces else None) for n, ov in configs.items() for s in seeds if (n, s) not in have]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     with mp.get_context("spawn").Pool(max(1, a.workers)) as pool, a.out.open("a") as f:
         for r in pool.imap_unordered(_run, jobs):

@@ -126,6 +126,33 @@ def test_value_map_reaches_a_room_behind_a_passage():
         assert np.hypot(*(occ_c - (r, c)).T).min() * RES > full - 0.02  # cv2 DIST_L2 mask 5 is approximate
 
 
+def test_a_target_beside_furniture_is_approached_through_passage_cells():
+    """A target goal may stand where the box fits but cannot turn (ValueMapOutput.reachable_passage):
+    beside a cabinet, the turning clearance keeps every reachable cell beyond the goal radius."""
+    from pydrake.math import RigidTransform
+
+    from systems.decision.waypoint_selector import SelectorParams, SelectorState, select_waypoint
+    cells = np.full((80, 120), FREE, np.uint8)
+    cells[:, 0:2] = OCCUPIED  # wall at x < 0.1
+    cells[20:60, 18:48] = OCCUPIED  # a cabinet x in [0.9, 2.4), y in [1.0, 3.0): a 0.8 m corridor
+    occ = make_map(cells)
+    tp = np.array([[0.3, 2.0], [0.35, 2.05]])  # a low target in the corridor, 1 m from either end ...
+    p = ValueMapParams(robot_radius=0.468, passage_radius=0.373)
+    vm = compute_value_map(occ=occ, X_WB=RigidTransform([4.0, 3.5, 0.0]), frontiers=[], g_obs=None,
+                           history_xy=np.zeros((0, 2)), rel_by_label=np.zeros(1), params=p)
+    assert vm.reachable_passage is not None and not (vm.reachable & ~vm.reachable_passage).any()
+    sel = SelectorParams(target_goal_radius=0.6, approach_points=False, target_approach_radius=3.0)
+    args = dict(candidates_xy=np.array([[4.0, 1.0]]), m_bar=np.array([0.1]), m_fa=None, robot_xy=np.array([4.0, 3.5]),
+                target_points_xy=tp, reachable=vm.reachable, occ=occ, params=sel)
+    _, turn_only = select_waypoint(SelectorState(), **args)
+    _, passage = select_waypoint(SelectorState(), **args, target_reachable=vm.reachable_passage)
+    d = lambda g: np.linalg.norm(tp - g, axis=1).min()  # noqa: E731
+    assert turn_only.goal_kind == "closest" and d(turn_only.goal_xy) > 0.6  # ... too tight to turn beside
+    assert passage.goal_kind == "target" and d(passage.goal_xy) <= 0.6 + 1e-9
+    r, c = occ.world_to_cell(passage.goal_xy)
+    assert not vm.reachable[r, c]  # a passage cell: the robot stands there lengthwise
+
+
 def test_turns_in_place_only_where_the_box_can_turn():
     """The planner reports whether the box can turn at its pose; the navigator's look-around (which
     bypasses the planner's safety filter) only turns there."""

@@ -14,6 +14,7 @@ from models.go2.params import load_go2_params
 from systems.control.grid_search import make_map_view, plan_path
 from systems.control.local_planner import PlannerMemory, frozen, local_planner_update
 from systems.control.lookahead import path_arclength, select_lookahead
+from systems.control.maneuvers import choose_maneuver
 from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.control.tracking import motion_is_safe, track_command
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
@@ -138,6 +139,12 @@ def bench_local_planner() -> list[dict]:
         row("local_planner.safety_filter_box", _timed(
             lambda: motion_is_safe(view, pose, np.array([0.5, 0.0, 0.2]), 0.5, 0.35, box), 500),
             "0.5 s oriented-box rollout check (the default filter: passages)")
+        # A fallback maneuver chosen beside a wall (systems.control.maneuvers): only on ticks whose
+        # command was refused or stalled; the escape tries 16 directions.
+        hemmed = np.array([pose[0], pose[1], pose[2]])
+        row("local_planner.choose_maneuver", _timed(
+            lambda: choose_maneuver(view, hemmed, None, 0.0, None, config, params, box), 50),
+            "escape search (16 body directions, box free arc + clearance gain), no look-ahead")
     finally:
         cv2.setNumThreads(threads)
     return rows

@@ -34,8 +34,10 @@ One control tick (``local_planner_update``, 20 Hz) goes:
    forward-simulate the command for ``safety_horizon`` (0.5 s) as a constant body twist (exact
    arcs) and refuse it if the oriented 0.70 x 0.31 m box (+ ``box_safety_margin``; turns
    included) would enter an OCCUPIED or NEGATIVE cell (or a cell outside the map). A refused
-   command keeps its turn alone or its translation alone where that is safe, else the robot
-   slides to the look-ahead point without turning, else it stops. (With
+   command keeps its turn alone or its translation alone where that is safe, else (and when the
+   command creeps, ``stall_time``) a maneuver held for up to ``maneuver_hold`` s
+   (``systems.control.maneuvers``): slide to the look-ahead point without turning, else step to
+   more clearance; else it stops. (With
    ``passage_heading_tolerance_deg = None``: the circumscribed disc, ``planning_radius`` 0.383 m,
    which holds the box at every yaw, and the planner inflates by it everywhere; with passages on,
    step 2 inflates by the passage radius and charges ``passage_cost`` where the disc does not
@@ -70,6 +72,7 @@ from models.go2.params import Go2Params
 from systems.control.grid_search import (MapView, PathPlan, hazard_distance, hazard_squares, make_map_view, map_key,
                                          plan_path)
 from systems.control.lookahead import select_lookahead
+from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command
 from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.control.tracking import (brake_command, clamp_command, free_arc_length, motion_is_safe, track_command,
                                       wrap_angle)
@@ -121,6 +124,10 @@ class PlannerStatus:
     last_replan_time: float = -1.0
     # s, time of this tick.
     time: float = -1.0
+    # Fallback maneuvers started so far, by kind (systems.control.maneuvers.MANEUVERS).
+    maneuvers: dict = dataclasses.field(default_factory=dict)
+    # s, since when the tracking command has been creeping (nan: it is not).
+    stall_since: float = math.nan
 
 
 @dataclasses.dataclass(kw_only=True, frozen=True)
@@ -139,6 +146,7 @@ class PlannerMemory:
     ref_velocity: np.ndarray = dataclasses.field(default_factory=lambda: frozen(np.zeros(3)))
     ref_acceleration: np.ndarray = dataclasses.field(default_factory=lambda: frozen(np.zeros(3)))
     status: PlannerStatus = dataclasses.field(default_factory=PlannerStatus)
+    maneuver: Maneuver | None = None  # the fallback maneuver being held, if any
 
     def __deepcopy__(self, memo):
         return self
@@ -179,9 +187,10 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
     safety_stops, resyncs, replans = st.safety_stops, st.resyncs, st.replans
     plan, plan_time, goal_key = memory.plan, memory.plan_time, memory.goal_key
     last_replan = st.last_replan_time
+    maneuvers = dict(st.maneuvers)
 
     def done(view, command, ref_a, status, detail, *, lookahead=None, replan_requested=False,
-             fault=""):
+             fault="", maneuver=None, stall_since=math.nan):
         if fault:
             faults[fault] = faults.get(fault, 0) + 1
         cmd = frozen(command)
@@ -200,10 +209,11 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
             path=frozen(plan.path) if has_plan else frozen(np.zeros((0, 2))),
             lookahead=frozen(lookahead), goal_xy=frozen(goal_xy), distance_to_goal=dist,
             command=cmd, faults=faults, safety_stops=safety_stops, resyncs=resyncs,
-            replans=replans, last_replan_time=last_replan, time=float(time))
+            replans=replans, last_replan_time=last_replan, time=float(time), maneuvers=maneuvers,
+            stall_since=stall_since)
         return PlannerMemory(view=view, goal_key=goal_key, plan=plan, plan_time=plan_time,
                              replan_requested=replan_requested, ref_velocity=cmd,
-                             ref_acceleration=frozen(ref_a), status=status_out)
+                             ref_acceleration=frozen(ref_a), status=status_out, maneuver=maneuver)
 
     zero = np.zeros(3)
     # -- inputs ---------------------------------------------------------------------------
@@ -340,26 +350,34 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
     if (la.final and goal_dist < 0.03 and np.abs(v).max() < 0.01 and abs(yaw_err) < 0.02
             and np.all(np.abs(ref_v) <= step)):
         v, a = np.zeros(3), np.zeros(3)  # settled: exact zero instead of a creeping residual
+    man = memory.maneuver
+    if man is not None and (box is None or man.goal_key != goal_key or time >= man.until - 1e-9):
+        man = None
+    if man is not None:  # a held fallback maneuver goes on while its command stays safe
+        out_m = maneuver_command(man, view, pose, ref_v, ref_a, config, params, box)
+        if out_m is not None:
+            cmd, a_m, stopped_m = filtered(*out_m)
+            if not stopped_m:
+                return done(view, cmd, a_m, "tracking", man.kind, lookahead=la.point,
+                            replan_requested=replan_requested, fault=fault, maneuver=man)
+        man = None
     cmd, a, stopped = filtered(v, a)
-    slide = False
-    if (stopped and box is not None and config.slide_fallback and la.point is not None
-            and np.hypot(*target_B) > 1e-3):
-        # The box cannot turn here (a passage, or hemmed in beside furniture): walk to the
-        # look-ahead point without turning (the Go2 is holonomic; backwards at max_reverse_speed),
-        # e.g. back out of a passage the way it came.
-        alt = track_command(target_B, 0.0, speed_cap, ref_v, ref_a, config, params)
-        if alt is not None:
-            cmd, a, stopped = filtered(*alt)
-            slide = not stopped
-        if stopped:
-            # Hemmed in: step straight away from the nearest hazard cell (clearance grows, so the
-            # filter accepts it); the next ticks re-plan from there.
-            away = _away_from_nearest_hazard(view, p, yaw, params.planning_radius + config.box_safety_margin)
-            if away is not None:
-                alt = track_command(0.3 * away, 0.0, config.escape_speed, ref_v, ref_a, config, params)
-                if alt is not None:
-                    cmd, a, stopped = filtered(*alt)
-                    slide = not stopped
+    far = la.point is not None and np.hypot(*target_B) > config.goal_tolerance
+    stall_since = math.nan
+    if not stopped and far and np.hypot(*cmd[:2]) < config.stall_speed and abs(cmd[2]) < config.stall_yaw_rate:
+        stall_since = st.stall_since if math.isfinite(st.stall_since) else float(time)
+    stalled = math.isfinite(stall_since) and time - stall_since >= config.stall_time - 1e-9
+    if (stopped or stalled) and box is not None and config.slide_fallback:
+        # The box can neither follow its command nor its turn or translation alone (or creeps):
+        # a held maneuver (systems.control.maneuvers): a slide to the look-ahead, else an escape.
+        cand = choose_maneuver(view, pose, la.point, time, goal_key, config, params, box)
+        out_m = maneuver_command(cand, view, pose, ref_v, ref_a, config, params, box) if cand is not None else None
+        if out_m is not None:
+            cmd_m, a_m, stopped_m = filtered(*out_m)
+            if not stopped_m:
+                maneuvers[cand.kind] = maneuvers.get(cand.kind, 0) + 1
+                return done(view, cmd_m, a_m, "tracking", cand.kind, lookahead=la.point,
+                            replan_requested=True, fault=fault, maneuver=cand)
     if stopped:
         safety_stops += 1
         return done(view, cmd, a, "blocked", "safety_stop", lookahead=la.point,
@@ -372,7 +390,5 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         status, detail = "blocked", f"{la.truncated}_ahead"
     else:
         status, detail = "tracking", f"{la.truncated}_ahead" if la.truncated else plan.detail
-    if slide and status == "tracking":
-        detail = "slide"
     return done(view, cmd, a, status, detail, lookahead=la.point,
-                replan_requested=replan_requested, fault=fault)
+                replan_requested=replan_requested, fault=fault, stall_since=stall_since)

@@ -69,13 +69,30 @@ class LocalPlannerConfig:
     # It covers the base's response lag: a zeroed command still coasts v * tau = 0.5 m/s * 0.1 s
     # = 5 cm (at 0.02 m the calibration runs counted twice the contacts of the disc filter).
     box_safety_margin: float = 0.06
-    # With the box: when a command, its turn alone and its translation alone are all refused, slide
-    # to the look-ahead point without turning, else step away from the nearest hazard. Both move
-    # the robot where its camera does not look (sideways, backwards): unseen low objects are hit.
+    # With the box: when a command, its turn alone and its translation alone are all refused (or the
+    # command stalls, stall_time), a held maneuver (systems.control.maneuvers): slide to the
+    # look-ahead point without turning, else step to more clearance.
+    # Slides and escapes move the robot where its camera does not look (sideways, backwards).
     slide_fallback: bool = True
     # m/s, speed of the last-resort step straight away from the nearest hazard when the box can
     # neither follow its command, nor turn, nor slide to the look-ahead (hemmed in).
     escape_speed: float = 0.15
+    # s, a fallback maneuver (systems.control.maneuvers: slide, escape) is held this long
+    # at most once chosen, so that the jerk-limited command builds up (a fallback chosen afresh each
+    # tick restarted from rest and never passed 5 mm/s: calibration occlusion:5000, 5012).
+    maneuver_hold: float = 1.5
+    # m, a slide or escape needs at least this much clear travel for the box.
+    maneuver_min_length: float = 0.1
+    # m, length of an escape step (away from the hazards, so that the box can turn afterwards).
+    escape_distance: float = 0.3
+    # m of clearance gain an escape gives up per unit fraction of UNKNOWN cells around its end point
+    # (0.5 > escape_distance: a step into space the camera has not seen only when no other helps).
+    escape_unknown_penalty: float = 0.5
+    # s, m/s, rad/s: a tracking command below both speeds for this long, with the look-ahead point
+    # farther than goal_tolerance, counts as refused (the robot creeps at the edge of the safe set).
+    stall_time: float = 1.0
+    stall_speed: float = 0.02
+    stall_yaw_rate: float = 0.05
     # m, clearance beyond planning_radius that the path's corners and the look-ahead chord keep
     # where space allows (room for tracking errors before the safety filter would fire).
     path_clearance_margin: float = 0.15

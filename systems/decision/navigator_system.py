@@ -50,6 +50,9 @@ class ValueMapOutput:
 
     value_map: ObservationValueMap | None = None  # None: no map yet
     reachable: np.ndarray | None = None  # bool cells of the occupancy grid reachable from the robot
+    # The same component at the passage clearance, without the turning-clearance cut (None: as
+    # ``reachable``): where the robot may stand at a target, which it need not turn at.
+    reachable_passage: np.ndarray | None = None
     occupancy: OccupancyMap | None = None
     robot_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     robot_yaw: float = 0.0
@@ -84,9 +87,12 @@ def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontie
     if not (np.all(np.isfinite(robot_xy)) and math.isfinite(yaw)):
         return ValueMapOutput(occupancy=occ, robot_xy=robot_xy, robot_yaw=yaw, reason="non-finite pose")
     trav = traversable_mask(occ, params.robot_radius, visited_xy=history_xy)
+    reach_passage = None
     if params.passage_radius is not None and params.passage_radius < params.robot_radius:
         # Connected through passages, standing where the robot can turn.
-        reach = reachable_mask(traversable_mask(occ, params.passage_radius, visited_xy=history_xy), occ, robot_xy) & trav
+        reach_passage = reachable_mask(traversable_mask(occ, params.passage_radius, visited_xy=history_xy), occ,
+                                       robot_xy)
+        reach = reach_passage & trav
     else:
         reach = reachable_mask(trav, occ, robot_xy)
     f_xy = np.array([f.anchor_xy for f in frontiers], float).reshape(-1, 2)
@@ -112,8 +118,8 @@ def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontie
                                frontier_size=f_size, landmark_xy=lm_xy, landmark_w=lm_w,
                                history_xy=thin_history(history_xy, params.history_stride),
                                direction_hint=direction_hint, params=params)
-    return ValueMapOutput(value_map=vm, reachable=reach, occupancy=occ, robot_xy=robot_xy, robot_yaw=yaw,
-                          reason="ok" if len(cand.xy) else "no candidates")
+    return ValueMapOutput(value_map=vm, reachable=reach, reachable_passage=reach_passage, occupancy=occ,
+                          robot_xy=robot_xy, robot_yaw=yaw, reason="ok" if len(cand.xy) else "no candidates")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -475,6 +481,8 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           robot_xy=vm.robot_xy,
                                           target_points_xy=None if params.policy == "random" else targets,
                                           reachable=vm.reachable,
+                                          target_reachable=(vm.reachable_passage if params.selector.target_in_passages
+                                                            else None),
                                           occ=vm.occupancy, params=params.selector, excluded=excluded,
                                           target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
                                           closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),

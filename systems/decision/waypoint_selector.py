@@ -57,6 +57,12 @@ class SelectorParams:
     approach_clearance: float | None = None
     # m around a blacklisted target goal (ProgressMonitor) where no approach point is taken again.
     approach_exclusion_radius: float = 0.4
+    # Target and closest-point goals may stand in passage cells (ValueMapOutput.reachable_passage:
+    # the box fits lengthwise, it cannot turn there) as well as where the robot can turn: a target
+    # beside furniture is often nearer than the turning clearance allows (calibration occlusion
+    # 5000-5099: 10 episodes ended 0.0-0.2 m outside the success region, holding the closest
+    # turnable point). The planner backs out of such a spot with its slide maneuver.
+    target_in_passages: bool = True
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -210,7 +216,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                     reachable: np.ndarray, occ: OccupancyMap,
                     params: SelectorParams, excluded: np.ndarray | None = None,
                     target_excluded_xy: np.ndarray | None = None, closest_exhausted: bool = False,
-                    is_frontier: np.ndarray | None = None) -> tuple[SelectorState, Decision]:
+                    is_frontier: np.ndarray | None = None,
+                    target_reachable: np.ndarray | None = None) -> tuple[SelectorState, Decision]:
     """One decision. Pure: returns the new selector state and the decision.
 
     ``excluded``: candidates not to choose (reached or blacklisted exploration goals; their m
@@ -218,7 +225,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     (ProgressMonitor), around which no target or approach goal is taken; ``closest_exhausted``:
     a "closest" goal was reached without STOP before (then exploring towards the target beats
     walking to the next-closest point); ``is_frontier``: frontier candidates (preferred when
-    exploring towards a target)."""
+    exploring towards a target); ``target_reachable``: where target and closest-point goals may
+    stand (default ``reachable``)."""
     robot_xy = np.asarray(robot_xy, float)
     st = dataclasses.replace(state, decisions=state.decisions + 1)
     cand = np.asarray(candidates_xy, float).reshape(-1, 2)
@@ -241,13 +249,14 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                                 reason="target within stop distance")
         d_tp = float(np.min(np.linalg.norm(tp - robot_xy, axis=1)))
         goal_radius = target_goal_radius_for(params, occ.resolution)
-        reach_ok = _mask_without(reachable, occ, target_excluded_xy, params.approach_exclusion_radius)
+        t_reach = reachable if target_reachable is None else target_reachable
+        reach_ok = _mask_without(t_reach, occ, target_excluded_xy, params.approach_exclusion_radius)
         goal = _nearest_in_mask(reach_ok, occ, tp, goal_radius, robot_xy)
         kind, reason = "target", "verified target"
         if goal is None:
             # No reachable observed-free point within the goal radius yet. Standing at the
             # reachable point nearest the target, STOP if the target is within the relaxed distance.
-            nearest = _nearest_in_mask(reachable, occ, tp, params.target_approach_radius, robot_xy)
+            nearest = _nearest_in_mask(t_reach, occ, tp, params.target_approach_radius, robot_xy)
             if (nearest is not None and np.linalg.norm(nearest - robot_xy) <= params.approach_reached_radius
                     and d_tp <= params.stop_distance_exhausted):
                 st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()

@@ -1,0 +1,125 @@
+"""Fallback maneuvers of the local planner (issue 14, the ``stuck`` class): what the oriented box does
+when its tracking command is refused, or creeps without getting anywhere.
+
+Calibration occlusion:5000 / 5012 (no_imagination, 300 steps): the robot stood for 150-200 steps
+beside furniture, its clearance 0.42-0.44 m, just under the 0.44 m that turning in place needs.
+Each tick the tracker asked for the turn towards the look-ahead (refused: a corner sweeps into the
+wall), then a slide or a step away (accepted, but restarted from rest by the jerk-limited tracker
+every tick, so it never passed 5 mm/s), then the tracker again, which crept by a few mm at the edge
+of the safe set. A fallback chosen per tick never builds up speed.
+
+So a fallback is a *maneuver*, chosen once and held for ``LocalPlannerConfig.maneuver_hold`` s
+(while its own command stays safe and the goal is unchanged), in this order:
+
+* ``slide`` -- walk to the look-ahead point without turning, where at least
+  ``maneuver_min_length`` of that line is clear for the box;
+* ``escape`` -- walk ``escape_distance`` along the body direction (of 16) that gains the most
+  clearance from hazards, preferring directions that end over cells the robot has seen (the camera
+  looks forwards: sideways and backwards steps into unseen space hit low objects), so that the
+  box can turn at the next tick.
+
+A command that creeps -- below ``stall_speed`` and ``stall_yaw_rate`` for ``stall_time`` s while
+the look-ahead point is farther than the goal tolerance -- counts as refused. Pure functions on the
+planner's MapView; ``systems.control.local_planner`` calls them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from models.go2.params import Go2Params
+from systems.control.grid_search import MapView, hazard_distance
+from systems.control.planner_config import LocalPlannerConfig
+from systems.control.tracking import free_arc_length, track_command
+
+MANEUVERS = ("slide", "escape")
+# (No "turn the long way round": the box is symmetric under a half turn, so a turn of 180 deg or more
+# sweeps the whole circumscribed disc, a superset of what the short turn sweeps.)
+ESCAPE_DIRECTIONS = 16  # body directions tried by the escape (every 22.5 deg)
+
+
+@dataclasses.dataclass(kw_only=True, frozen=True)
+class Maneuver:
+    """A fallback held over several ticks (immutable; part of PlannerMemory)."""
+
+    kind: str  # one of MANEUVERS
+    until: float  # s, held until this time at most
+    goal_key: tuple | None  # the goal it was chosen for (a new goal ends it)
+    point: tuple = (0.0, 0.0)  # world xy to walk to without turning
+
+
+def _body(p: np.ndarray, yaw: float, q) -> np.ndarray:
+    d = np.asarray(q, float) - p
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+
+
+def _unknown_fraction(view: MapView, xy: np.ndarray, radius: float) -> float:
+    """Fraction of the cells within ``radius`` of ``xy`` that are UNKNOWN (outside the map counts)."""
+    res = view.resolution
+    k = int(math.ceil(radius / res))
+    r, c = view.cell_of(xy)
+    rr, cc = np.mgrid[r - k:r + k + 1, c - k:c + k + 1]
+    keep = (rr - r) ** 2 + (cc - c) ** 2 <= k * k
+    rr, cc = rr[keep], cc[keep]
+    inside = view.in_bounds(rr, cc)
+    unknown = np.ones(len(rr), bool)
+    unknown[inside] = view.unknown[rr[inside], cc[inside]]
+    return float(unknown.mean())
+
+
+def choose_maneuver(view: MapView, pose: np.ndarray, lookahead, time: float, goal_key,
+                    config: LocalPlannerConfig, params: Go2Params,
+                    box: tuple[float, float, float]) -> Maneuver | None:
+    """The first maneuver (slide, escape) that is possible here, or None (stop)."""
+    p, yaw = np.asarray(pose[:2], float), float(pose[2])
+    until = float(time) + config.maneuver_hold
+    r = params.planning_radius
+    if lookahead is not None:
+        tb = _body(p, yaw, lookahead)
+        if np.hypot(*tb) > config.goal_tolerance:
+            free = free_arc_length(view, pose, np.array([tb[0], tb[1], 0.0]), config.maneuver_min_length + 0.01, r, box)
+            if free >= config.maneuver_min_length:
+                return Maneuver(kind="slide", until=until, goal_key=goal_key, point=(float(lookahead[0]),
+                                                                                     float(lookahead[1])))
+    reach = r + config.box_safety_margin + config.escape_distance
+    c0 = float(hazard_distance(view, p[None], reach)[0])
+    best, best_score = None, -math.inf
+    for ang in np.arange(ESCAPE_DIRECTIONS) * (2.0 * math.pi / ESCAPE_DIRECTIONS):
+        u_b = np.array([math.cos(ang), math.sin(ang)])
+        free = free_arc_length(view, pose, np.array([u_b[0], u_b[1], 0.0]), config.escape_distance, r, box)
+        if free < config.maneuver_min_length:
+            continue
+        u_w = np.array([math.cos(yaw + ang), math.sin(yaw + ang)])
+        end = p + free * u_w
+        gain = float(hazard_distance(view, end[None], reach)[0]) - c0
+        if gain <= 0.01:
+            continue
+        score = gain - config.escape_unknown_penalty * _unknown_fraction(view, end, 0.5 * params.footprint.width)
+        if score > best_score:
+            best, best_score = end, score
+    if best is None:
+        return None
+    return Maneuver(kind="escape", until=until, goal_key=goal_key, point=(float(best[0]), float(best[1])))
+
+
+def maneuver_command(m: Maneuver, view: MapView, pose: np.ndarray, ref_v: np.ndarray, ref_a: np.ndarray,
+                     config: LocalPlannerConfig, params: Go2Params,
+                     box: tuple[float, float, float]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(velocity, acceleration) of the maneuver's next tick before the safety filter, or None when it
+    is over (arrived, or too little room left to move)."""
+    p, yaw = np.asarray(pose[:2], float), float(pose[2])
+    tb = _body(p, yaw, m.point)
+    dist = float(np.hypot(*tb))
+    if dist < 0.03:
+        return None
+    free = free_arc_length(view, pose, np.array([tb[0], tb[1], 0.0]), dist, params.planning_radius, box)
+    cap = max(config.speed_governor_gain, 1e-3) * free / config.safety_horizon
+    if m.kind == "escape":
+        cap = min(cap, config.escape_speed)
+    if cap < 0.02:
+        return None
+    return track_command(tb, 0.0, cap, ref_v, ref_a, config, params)
