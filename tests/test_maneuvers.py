@@ -11,7 +11,8 @@ from systems.control.grid_search import make_map_view
 from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command
 from systems.control.planner_config import LocalPlannerConfig
 from systems.types import FREE, OCCUPIED, UNKNOWN
-from tests.test_local_planner import PARAMS, box_clearance, closed_loop, make_map
+from systems.control.tracking import motion_is_safe, wrap_angle
+from tests.test_local_planner import PARAMS, KinematicBase, box_clearance, closed_loop, make_map
 
 CONFIG = LocalPlannerConfig()
 HL, HW = 0.5 * PARAMS.footprint.length, 0.5 * PARAMS.footprint.width
@@ -92,3 +93,46 @@ def test_a_held_slide_builds_up_speed():
         assert abs(v[2]) < 1e-9 and v[1] < 0  # sideways, no turn
     assert speeds[-1] > 0.1 and np.all(np.diff(speeds) >= -1e-9)
     assert maneuver_command(m, view, np.array([3.0, 0.51, 0.0]), v, a, CONFIG, PARAMS, BOX) is None  # arrived
+
+
+def corridor_pose():
+    """Nose-first (yaw 150 deg) in a corridor as wide as the box at that yaw plus 8 cm (y in
+    [0.6, 1.3]); behind the robot (x >= 1.75) the corridor narrows to y in [0.65, 1.25], where the box
+    fits only lined up with it. The look-ahead is behind, to the east (calibration occlusion 5080)."""
+    cells = np.full((40, 80), OCCUPIED, np.uint8)  # 4 m x 2 m
+    cells[12:26, 10:35] = FREE  # y 0.6 .. 1.3, x 0.5 .. 1.75
+    cells[13:25, 35:75] = FREE  # y 0.65 .. 1.25, x 1.75 .. 3.75
+    return make_map(cells), np.array([1.38, 0.95, math.radians(150.0)]), np.array([3.3, 0.95])
+
+
+def test_a_box_nose_first_in_a_corridor_turns_away_from_its_look_ahead_to_back_out():
+    occ, pose, la = corridor_pose()
+    view, _ = make_map_view(occ)
+    m = choose_maneuver(view, pose, la, 0.0, None, CONFIG, PARAMS, BOX)
+    assert m is not None and m.kind == "reverse_turn"
+    assert abs(abs(m.yaw) - math.pi) < 1e-6  # the look-ahead's bearing (0) + 180 deg
+    v, _ = maneuver_command(m, view, pose, np.zeros(3), np.zeros(3), CONFIG, PARAMS, BOX)
+    assert v[2] > 0 and np.allclose(v[:2], 0.0)  # the short way, anticlockwise, in place
+    # Started from the tracker's creep the other way (below stall_yaw_rate): it turns at once, from
+    # rest, instead of braking the creep first (which the safety filter refuses, calibration 5024).
+    v, _ = maneuver_command(m, view, pose, np.array([0.0, 0.0, -0.04]), np.array([0.0, 0.0, -0.5]), CONFIG, PARAMS, BOX)
+    assert v[2] > 0
+    off = dataclasses.replace(CONFIG, reverse_turn_enabled=False, retreat_enabled=False)
+    assert choose_maneuver(view, pose, la, 0.0, None, off, PARAMS, BOX) is None  # the stuck state it fixes
+    # Held: the box turns in place to the reverse heading, then walks backwards to the look-ahead
+    # (into the narrow part) without turning again; every tick's command is safe.
+    base, ref_v, ref_a, poses = KinematicBase(pose.copy()), np.zeros(3), np.zeros(3), []
+    for _ in range(600):
+        out = maneuver_command(m, view, base.pose, ref_v, ref_a, CONFIG, PARAMS, BOX)
+        if out is None or base.pose[0] > 2.6:  # well inside the narrow part
+            break
+        ref_v, ref_a = out
+        assert motion_is_safe(view, base.pose, ref_v, CONFIG.safety_horizon, PARAMS.planning_radius, BOX)
+        base.step(ref_v)
+        poses.append(base.pose.copy())
+    poses = np.array(poses)
+    turned = np.abs([wrap_angle(y - math.pi) for y in poses[:, 2]]) < CONFIG.reverse_turn_tolerance
+    first = int(np.argmax(turned))
+    assert turned.any() and np.hypot(*(poses[first, :2] - pose[:2])) < 0.02  # the turn, in place
+    assert turned[first:].all()  # no turning back
+    assert base.pose[0] > 2.5 and np.all(box_clearance(occ, poses) >= -1e-9)

@@ -269,7 +269,8 @@ def test_a_surface_too_close_to_measure_is_no_drop():
     occ = occupancy_map(integrate_frame(empty_mapper_state(cfg), frame, cfg).grid)
     assert not np.any(cells_in(occ, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)  # behind the close surface
     without = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
-                     negative_noreturn_near_margin=0.0)  # the old rule: every zero ray aimed at the floor
+                     negative_noreturn_near_margin=0.0,
+                     negative_noreturn_needs_floor=False)  # the old rule: every zero ray aimed at the floor
     occ_old = occupancy_map(integrate_frame(empty_mapper_state(without), frame, without).grid)
     assert np.any(cells_in(occ_old, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)
 
@@ -603,3 +604,20 @@ def test_mapper_system_in_a_diagram():
     assert [dut.get_output_port(i).get_name() for i in range(dut.num_output_ports())] == [
         "gaussians_obs", "occupancy", "frontiers", "detections", "map_stats"]
     assert dut.get_input_port(0).get_name() == "rgbd"
+
+
+def test_a_blinded_view_with_no_floor_in_it_is_no_drop():
+    # Issue 14 v7: a frame whose only returns are a surface (no floor pixel at all) and whose other
+    # pixels return nothing is a blinded camera, not a pit: without the floor-contact rule its
+    # no-return rays aimed at the floor put pits on the floor behind the surface (through walls).
+    X_WC = camera_pose(0.0, 0.0, 0.0)
+    depth = np.zeros((H, W), np.float32)
+    depth[: H // 3, :] = 1.0  # a wall patch in the upper third, 1 m ahead; the rest returns nothing
+    frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
+    with_rule = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0)
+    occ = occupancy_map(integrate_frame(empty_mapper_state(with_rule), frame, with_rule).grid)
+    assert not np.any(occ.cells == NEGATIVE)
+    without = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
+                     negative_noreturn_needs_floor=False)
+    occ_old = occupancy_map(integrate_frame(empty_mapper_state(without), frame, without).grid)
+    assert np.any(occ_old.cells == NEGATIVE)

@@ -370,9 +370,10 @@ class _Found:
 
 
 def _search(win: _Window, start: np.ndarray, goal: np.ndarray, cfg: LocalPlannerConfig,
-            bound: float) -> _Found:
+            bound: float, tight: bool = False) -> _Found:
     """Dijkstra from ``start`` over the window's cells inside the ellipse of paths of cost
-    <= ``bound`` (foci start and goal; every such path lies inside it)."""
+    <= ``bound`` (foci start and goal; every such path lies inside it). ``tight``: a snapped goal
+    is the nearest reached cell, turnable or not (a final approach)."""
     blocked = win.blocked
     Hc, Wc = blocked.shape
     si, sj = win.coarse_of(start)
@@ -420,7 +421,7 @@ def _search(win: _Window, start: np.ndarray, goal: np.ndarray, cfg: LocalPlanner
         if not near.any():
             return _Found(None, math.inf, None, "goal_unreachable", len(rr))
         turnable = near & ~win.narrow[rr[reached], cc[reached]]
-        if turnable.any():
+        if turnable.any() and not tight:
             near = turnable  # a snapped goal where the box can turn, if there is one
         score = np.where(near, d + 1e-3 * dist[reached], np.inf)
         g = int(reached[int(np.argmin(score))])
@@ -525,8 +526,11 @@ def _fine_cell_blocked(view: MapView, xy: np.ndarray, radius: float) -> bool:
 
 
 def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
-              params: Go2Params) -> PathPlan:
+              params: Go2Params, tight: bool = False) -> PathPlan:
     """Shortest path from ``start_xy`` to ``goal_xy`` on the inflated grid (see module doc).
+    ``tight``: a final-approach goal (``NavigationGoal.tight``): snapped to the nearest reachable
+    cell, turnable or not, and retried on the fine grid when the coarse one ends more than
+    ``final_goal_tolerance`` short.
 
     The search first runs inside ellipses of growing cost bound L (factors of the straight
     distance, ``search_detour_factors``); a path found with cost <= L is optimal on the grid
@@ -569,7 +573,7 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
         if window[1] <= window[0] or window[3] <= window[2]:
             continue
         win = _Window(view, *window, f, radius, config.unknown_cost, turn_radius, config.passage_cost)
-        found = _search(win, start, goal, config, L)
+        found = _search(win, start, goal, config, L, tight)
         nodes += found.nodes
         if found.path is not None:
             path = _shorten(found.path, win)
@@ -577,7 +581,8 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
             plan = PathPlan(status="ok", detail=found.detail, path=path,
                             cost=found.cost, goal_xy=found.goal_used, cost_bound=L, nodes=nodes)
             short = float(np.hypot(*(np.asarray(found.goal_used) - goal)))
-            if (f > 1 and config.fine_fallback and short > config.goal_tolerance
+            tol = config.final_goal_tolerance if tight else config.goal_tolerance
+            if (f > 1 and config.fine_fallback and short > tol
                     and not _fine_cell_blocked(view, goal, radius)):
                 # The coarse grid (a cell is blocked if any fine cell is) can close a passage the
                 # fine grid leaves open: the goal is clear on the fine grid, so try the fine grid

@@ -301,7 +301,7 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
     if (plan is None or since >= period - 1e-9
             or ((map_changed or memory.replan_requested) and since >= min_interval - 1e-9)):
         try:
-            plan = plan_path(view, pose[:2], goal_xy, config, params)
+            plan = plan_path(view, pose[:2], goal_xy, config, params, tight=bool(getattr(goal, "tight", False)))
         except Exception:  # noqa: BLE001 - never crash the control loop
             plan = PathPlan(detail="planner_exception")
             faults["planner_exception"] = faults.get("planner_exception", 0) + 1
@@ -382,7 +382,7 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
         safety_stops += 1
         return done(view, cmd, a, "blocked", "safety_stop", lookahead=la.point,
                     replan_requested=True, fault=fault)
-    if goal_dist <= config.goal_tolerance:
+    if goal_dist <= (config.final_goal_tolerance if getattr(goal, "tight", False) else config.goal_tolerance):
         status, detail = "reached", plan.detail
     elif la.point is None:
         status, detail = "blocked", f"{la.truncated}_ahead" if la.truncated else "no_free_lookahead"

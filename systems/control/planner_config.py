@@ -22,6 +22,10 @@ class NavigationGoal:
     stop: bool = False
     # Time (s) the goal was issued; a new timestamp or xy triggers an immediate re-plan.
     timestamp: float = -1.0
+    # A final-approach goal (the selector's target / closest-point goal, issue 14): a blocked goal
+    # snaps to the nearest reachable cell whether or not the box can turn there, and it counts as
+    # reached within ``LocalPlannerConfig.final_goal_tolerance`` instead of ``goal_tolerance``.
+    tight: bool = False
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -88,6 +92,13 @@ class LocalPlannerConfig:
     # m of clearance gain an escape gives up per unit fraction of UNKNOWN cells around its end point
     # (0.5 > escape_distance: a step into space the camera has not seen only when no other helps).
     escape_unknown_penalty: float = 0.5
+    # Where no direction gains clearance, a `retreat` walks escape_distance along the direction
+    # that keeps it (within 5 mm) and ends over the most seen floor (systems.control.maneuvers).
+    retreat_enabled: bool = True
+    # The turn towards the look-ahead refused, a `reverse_turn` to face away from it (then slide
+    # there backwards) where that sweep is clear and shorter; done within reverse_turn_tolerance.
+    reverse_turn_enabled: bool = True
+    reverse_turn_tolerance: float = 0.1  # rad
     # s, m/s, rad/s: a tracking command below both speeds for this long, with the look-ahead point
     # farther than goal_tolerance, counts as refused (the robot creeps at the edge of the safe set).
     stall_time: float = 1.0
@@ -113,6 +124,11 @@ class LocalPlannerConfig:
     lookahead_distance: float = 1.0
     # m, the goal counts as reached within this distance of the base centre.
     goal_tolerance: float = 0.2
+    # m, the same for a final-approach goal (NavigationGoal.tight). Calibration (occlusion
+    # 5000-5099, issue 14 v7): robots reported `reached` 0.15-0.33 m short of a target goal,
+    # snapped to a turnable cell and inside goal_tolerance, 1.05 m from the target points, where
+    # the goal itself was within the STOP distance.
+    final_goal_tolerance: float = 0.05
     # m, added to Go2Params.planning_radius (the footprint's circumscribed radius): UNKNOWN cells
     # this close to the base centre count as free for the look-ahead test, since the robot's body
     # stands or has turned there. OCCUPIED/NEGATIVE cells are never exempt.

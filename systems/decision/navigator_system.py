@@ -486,7 +486,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           occ=vm.occupancy, params=params.selector, excluded=excluded,
                                           target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
                                           closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),
-                                          is_frontier=cand.is_frontier)
+                                          is_frontier=cand.is_frontier, stop_pending=st.stop_votes > 0)
     if (prev.goal_kind == "explore" and prev.goal_xy is not None
             and np.linalg.norm(prev.goal_xy - vm.robot_xy) > params.selector.reach_radius
             and sel_state.goal_kind == "explore" and sel_state.goal_xy is not None
@@ -511,7 +511,8 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             st.spin_remaining = params.initial_spin_decisions // 2
     else:
         st.no_candidate_streak = 0
-    goal = NavigationGoal(xy=decision.goal_xy, stop=st.stop, timestamp=time)
+    goal = NavigationGoal(xy=decision.goal_xy, stop=st.stop, timestamp=time,
+                          tight=decision.goal_kind in params.selector.tight_goal_kinds)
     st.last_goal = goal
     return st, goal, False
 

@@ -42,6 +42,11 @@ class ProgressParams:
     blocked_decisions: int = 10  # blocked (e.g. unknown_ahead: waiting for the map) lasts longer
     same_goal_m: float = 0.5  # m: goals this close are the same held goal
     reached_radius: float = 0.3  # m: a target approach point this close is reached (planner tolerance 0.2 + 0.1)
+    # m moved since the previous decision: below it (and with the planner no longer tracking the
+    # goal, or reporting it reached), a robot at its target goal has settled there and
+    # `reached_no_stop` may blacklist the goal. Calibration (issue 14 v7): goals were blacklisted
+    # while the robot still drove into them, 0.15 m short and 1.05 m from the target.
+    settle_m: float = 0.05
     blacklist_radius: float = 0.6  # m around a blacklisted goal that is excluded
     max_blacklist: int = 96  # entries kept (oldest dropped)
     # Decisions after which a target / approach / closest-point entry is forgotten (None: never):
@@ -192,6 +197,7 @@ def update_progress(state: ProgressState, *, robot_xy, goal_xy, goal_kind: str, 
         st = dataclasses.replace(st, backoff_left=0, backoff_goal=None)
     # Watch the held goal.
     gxy = None if goal_xy is None or not np.all(np.isfinite(goal_xy)) else (float(goal_xy[0]), float(goal_xy[1]))
+    moved = np.hypot(rxy[0] - st.recent_xy[-1][0], rxy[1] - st.recent_xy[-1][1]) if st.recent_xy else 0.0
     g_entry = None if gxy is None else (gxy[0], gxy[1], goal_kind)
     st = dataclasses.replace(st, recent_xy=_push(st.recent_xy, rxy, params.dwell_decisions),
                              recent_goals=_push(st.recent_goals, g_entry, params.dwell_decisions))
@@ -209,7 +215,11 @@ def update_progress(state: ProgressState, *, robot_xy, goal_xy, goal_kind: str, 
                                  blocked_streak=st.blocked_streak + 1 if planner_status == "blocked" else 0)
         if d <= st.best_dist - params.progress_m:
             st = dataclasses.replace(st, best_dist=d, best_at=st.held_decisions)
-        if goal_kind in ("target", "approach", "closest") and (d <= params.reached_radius or planner_status == "reached") \
+        # Reached: the planner says so, or the robot stands within reached_radius, settled, and
+        # the planner is not still tracking the goal (a robot creeping into a tight spot is left
+        # to the no-progress rule below).
+        settled_near = d <= params.reached_radius and moved <= params.settle_m and planner_status != "tracking"
+        if goal_kind in ("target", "approach", "closest") and (planner_status == "reached" or settled_near) \
                 and st.held_decisions >= 2:
             # The navigator stops within stop distance of the target; standing here, it did not.
             return _stall(st, robot_xy, "reached_no_stop", params, can_turn), ProgressVerdict(reason="target goal reached, no STOP")

@@ -46,6 +46,15 @@ class SelectorParams:
     # on the object, i.e. inside its footprint, so <= 1.0 m from them is within ObjectNav's
     # 1.0 m success distance; 2 cm cover the voxel centroids' quantisation.
     stop_distance_exhausted: float = 0.98
+    # m: a STOP vote already cast (NavigatorParams.stop_confirm_decisions > 1) is confirmed while
+    # the target points stay this close (the same 2 cm argument as stop_distance_exhausted). The
+    # robot brakes after the first vote and drifts on: calibration occlusion 5000-5099 (issue 14
+    # v7) saw a vote at 0.94 m reset at 0.97 m, inside the success region, while braking from 0.5 m/s.
+    stop_confirm_distance: float = 0.98
+    # Goal kinds handed to the planner as final approaches (NavigationGoal.tight: no turnable-cell
+    # preference when snapped, reached within final_goal_tolerance): the ones chosen for standing
+    # within the STOP distance.
+    tight_goal_kinds: tuple = ("target", "closest")
     approach_reached_radius: float = 0.3  # m, the planner's 0.2 m goal tolerance + 0.1 m
     match_radius: float = 0.5  # m, previous goal ↔ candidate association for hysteresis
     # Approach points on every side (issue 14): when no reachable observed-free point lies within
@@ -217,7 +226,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                     params: SelectorParams, excluded: np.ndarray | None = None,
                     target_excluded_xy: np.ndarray | None = None, closest_exhausted: bool = False,
                     is_frontier: np.ndarray | None = None,
-                    target_reachable: np.ndarray | None = None) -> tuple[SelectorState, Decision]:
+                    target_reachable: np.ndarray | None = None,
+                    stop_pending: bool = False) -> tuple[SelectorState, Decision]:
     """One decision. Pure: returns the new selector state and the decision.
 
     ``excluded``: candidates not to choose (reached or blacklisted exploration goals; their m
@@ -226,7 +236,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     a "closest" goal was reached without STOP before (then exploring towards the target beats
     walking to the next-closest point); ``is_frontier``: frontier candidates (preferred when
     exploring towards a target); ``target_reachable``: where target and closest-point goals may
-    stand (default ``reachable``)."""
+    stand (default ``reachable``); ``stop_pending``: the previous decision voted STOP (then the
+    vote is confirmed within ``stop_confirm_distance``)."""
     robot_xy = np.asarray(robot_xy, float)
     st = dataclasses.replace(state, decisions=state.decisions + 1)
     cand = np.asarray(candidates_xy, float).reshape(-1, 2)
@@ -242,7 +253,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     # 1) Verified target: STOP if close enough, else go to it.
     if target_points_xy is not None and len(target_points_xy):
         tp = np.asarray(target_points_xy, float).reshape(-1, 2)
-        if float(np.min(np.linalg.norm(tp - robot_xy, axis=1))) <= params.stop_distance:
+        stop_at = max(params.stop_distance, params.stop_confirm_distance) if stop_pending else params.stop_distance
+        if float(np.min(np.linalg.norm(tp - robot_xy, axis=1))) <= stop_at:
             st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()
             return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
                                 best_index=best, best_index_obs=best_obs, changed_by_favm=changed,

@@ -60,6 +60,9 @@ class MapperConfig:
     # m beyond depth_min: a no-return region bordering a return nearer than depth_min + this is a
     # surface too close to measure (the sensor reports 0 for both), not a drop (issue 14)
     negative_noreturn_near_margin: float = 0.3
+    # A no-return region counts as a drop only where it touches floor returns of the same frame
+    # (8-connected in the strided image): a hole in the seen floor, not a blinded view (issue 14 v7).
+    negative_noreturn_needs_floor: bool = True
     # --- Gaussians (voxel hash) ---
     voxel_size: float = 0.05  # m, edge of a G_obs voxel
     max_primitives: int = 400_000  # hard bound on |G_obs| after every frame

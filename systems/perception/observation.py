@@ -38,6 +38,25 @@ def _without_too_close(no_ret: np.ndarray, depth: np.ndarray, near: float) -> np
     return no_ret & ~np.isin(lab, bad[bad > 0])
 
 
+def _touching_floor(no_ret: np.ndarray, floor: np.ndarray) -> np.ndarray:
+    """``no_ret`` without the no-return regions that touch no floor pixel (8-connected).
+
+    A deep drop is a hole in a floor the camera sees: its no-return region borders the floor
+    returns in front of it. A region that borders none is a blinded view (a surface closer than
+    the minimum range filling the image, issue 14 v7: calibration occlusion 5034, a camera 0.2 m
+    from a bathroom fixture put 2.6 m^2 of pits into the next room, through the wall), not a pit."""
+    if not no_ret.any():
+        return no_ret
+    if not floor.any():
+        return np.zeros_like(no_ret)
+    import cv2  # noqa: PLC0415 - only when both are present
+
+    _, lab = cv2.connectedComponents(no_ret.astype(np.uint8), connectivity=8)
+    touch = cv2.dilate(floor.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    good = np.unique(lab[touch & no_ret])
+    return no_ret & np.isin(lab, good[good > 0])
+
+
 @functools.lru_cache(maxsize=8)
 def _unit_depth_rays(K_bytes: bytes, height: int, width: int, stride: int, offset: float) -> np.ndarray:
     """K^-1 [u, v, 1] for the strided pixel grid (read-only, memoised: a pure function of its key).
@@ -249,6 +268,8 @@ def observe_frame(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, config: Ma
         dd = depth[::s, ::s]
         no_ret = (dd == 0) | (dd == np.inf) if dd.dtype.kind == "f" else dd == 0
         no_ret = _without_too_close(no_ret, dd, c.depth_min + c.negative_noreturn_near_margin)
+        if c.negative_noreturn_needs_floor and no_ret.shape == (hh, ww):
+            no_ret = _touching_floor(no_ret, grid_class.reshape(hh, ww) == FLOOR)
         # Depth (along the optical axis; rays have z_C = 1) at which each ray meets the floor.
         ray_dz = rays @ R[2, :]
         with np.errstate(divide="ignore"):
