@@ -136,3 +136,21 @@ def test_a_box_nose_first_in_a_corridor_turns_away_from_its_look_ahead_to_back_o
     assert turned.any() and np.hypot(*(poses[first, :2] - pose[:2])) < 0.02  # the turn, in place
     assert turned[first:].all()  # no turning back
     assert base.pose[0] > 2.5 and np.all(box_clearance(occ, poses) >= -1e-9)
+
+
+def test_retreat_backs_along_a_corridor_that_gains_no_clearance_towards_seen_floor():
+    # Lined up in a corridor where the box's sides lie inside its margin on both sides: no direction
+    # gains clearance, so no escape; the retreat walks a full escape_distance along the corridor,
+    # towards the seen (FREE) end, not the unseen one.
+    cells = np.full((40, 80), OCCUPIED, np.uint8)  # 4 m x 2 m
+    cells[16:24, 10:70] = FREE  # y 0.8 .. 1.2: the box's sides 4.5 cm from the walls, x 0.5 .. 3.5
+    cells[16:24, 45:70] = UNKNOWN  # the east half unseen
+    occ = make_map(cells)
+    view, _ = make_map_view(occ)
+    pose = np.array([2.0, 1.0, 0.0])
+    m = choose_maneuver(view, pose, None, 0.0, None, CONFIG, PARAMS, BOX)
+    assert m is not None and m.kind == "retreat"
+    end = np.array(m.point)
+    assert abs(np.hypot(*(end - pose[:2])) - CONFIG.escape_distance) < 1e-6 and end[0] < pose[0]
+    off = dataclasses.replace(CONFIG, retreat_enabled=False)
+    assert choose_maneuver(view, pose, None, 0.0, None, off, PARAMS, BOX) is None
