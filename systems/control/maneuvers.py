@@ -108,8 +108,11 @@ def choose_maneuver(view: MapView, pose: np.ndarray, lookahead, time: float, goa
                             point=(float(lookahead[0]), float(lookahead[1])))
     reach = r + config.box_safety_margin + config.escape_distance
     c0 = float(hazard_distance(view, p[None], reach)[0])
+    # The retreat is for a box that cannot turn (inside the turning disc's clearance), not for open
+    # space, where no direction gains clearance either.
+    hemmed = config.retreat_enabled and c0 < r + config.box_safety_margin
     best, best_score = None, -math.inf
-    level, level_score = None, -math.inf  # the retreat: full length, clearance kept
+    level = []  # the retreat's candidates: full length, clearance kept
     for ang in np.arange(ESCAPE_DIRECTIONS) * (2.0 * math.pi / ESCAPE_DIRECTIONS):
         u_b = np.array([math.cos(ang), math.sin(ang)])
         free = free_arc_length(view, pose, np.array([u_b[0], u_b[1], 0.0]), config.escape_distance, r, box)
@@ -118,19 +121,18 @@ def choose_maneuver(view: MapView, pose: np.ndarray, lookahead, time: float, goa
         u_w = np.array([math.cos(yaw + ang), math.sin(yaw + ang)])
         end = p + free * u_w
         gain = float(hazard_distance(view, end[None], reach)[0]) - c0
-        unknown = _unknown_fraction(view, end, 0.5 * params.footprint.width)
         if gain <= 0.01:
-            if config.retreat_enabled and gain >= -0.005 and free >= config.escape_distance - 1e-6 \
-                    and -unknown > level_score:
-                level, level_score = end, -unknown
+            if hemmed and gain >= -0.005 and free >= config.escape_distance - 1e-6:
+                level.append(end)
             continue
-        score = gain - config.escape_unknown_penalty * unknown
+        score = gain - config.escape_unknown_penalty * _unknown_fraction(view, end, 0.5 * params.footprint.width)
         if score > best_score:
             best, best_score = end, score
     if best is not None:
         return Maneuver(kind="escape", until=until, goal_key=goal_key, point=(float(best[0]), float(best[1])))
-    if level is not None:
-        return Maneuver(kind="retreat", until=until, goal_key=goal_key, point=(float(level[0]), float(level[1])))
+    if level:  # the end over the most seen floor (first of equals, in direction order)
+        end = min(level, key=lambda e: _unknown_fraction(view, e, 0.5 * params.footprint.width))
+        return Maneuver(kind="retreat", until=until, goal_key=goal_key, point=(float(end[0]), float(end[1])))
     return None
 
 
