@@ -30,7 +30,7 @@ import numpy as np
 
 from evaluation.failures import FAILURE_CLASSES, with_failure_classes
 from evaluation.runner import json_safe, latest_results, read_results
-from evaluation.summary import bootstrap_ci, markdown_table, summarize
+from evaluation.summary import bootstrap_ci, episodes_to_resolve, markdown_table, mcnemar_exact_p, summarize
 
 # ---- the paper's published numbers (HM3D; ../shared/seed, Tables 1 and 2) -------------------
 PAPER_SOURCE = ("Schrödinger's Navigator (paper), HM3D ObjectNav in Habitat, GPT-4o + FlashWorld + GLEE; "
@@ -65,6 +65,10 @@ PAPER_TABLE1_COUNTERPART = {"full": ("Ours (Table 1)", 0.652, 0.311, 2.23),
 TABLE2_VARIANTS = ("no_imagination", "n1", "n5", "beta02", "beta08", "no_E", "no_S", "no_R", "full")
 IMAGINATION_VARIANTS = ("full", "n1", "n5", "beta02", "beta08", "no_E", "no_S", "no_R")
 NOT_RUN = "not run"
+# The SR difference the resolution line sizes a suite for (the paper's ablations differ by 3.5-10 points).
+RESOLVE_DELTA_SR = 0.05
+# Fewer paired episodes than this and the paired table warns (issue 15).
+MIN_PAIRED_N = 30
 
 
 def group_label(r: dict) -> str:
@@ -213,9 +217,12 @@ def all_groups_table(summary: dict) -> str:
 def paired_differences(results: list[dict], baseline: str = "no_imagination") -> dict:
     """Every group against ``baseline`` on the episodes both ran, per suite (a paired comparison:
     the same scenes, start and target): {label: dict(suite, n, d_sr, d_sr_ci95, d_spl, d_spl_ci95,
-    wins, losses)}. The intervals are bootstrap intervals over episodes of the per-episode
-    differences, far tighter than comparing two unpaired SR intervals. wins = episodes the group
-    solved and the baseline did not; losses the reverse."""
+    wins, losses, mcnemar_p, discordance, n_resolve_5pt)}. The intervals are bootstrap intervals over
+    episodes of the per-episode differences, far tighter than comparing two unpaired SR intervals.
+    wins = episodes the group solved and the baseline did not; losses the reverse; mcnemar_p the
+    exact two-sided McNemar p on them; n_resolve_5pt the paired episodes a McNemar test would need
+    to resolve a 5-point SR difference at this discordance (alpha 0.05, power 0.8; nan when fewer
+    than 5 % of the episodes are discordant)."""
     results = latest_results([r for r in results if isinstance(r, dict)])
     by = defaultdict(dict)  # (suite, label) -> {episode_id: result}
     for r in results:
@@ -230,9 +237,13 @@ def paired_differences(results: list[dict], baseline: str = "no_imagination") ->
             continue
         ds = np.array([float(bool(eps[e].get("success"))) - float(bool(base[e].get("success"))) for e in common])
         dp = np.array([_num0(eps[e].get("spl")) - _num0(base[e].get("spl")) for e in common])
+        wins, losses = int((ds > 0).sum()), int((ds < 0).sum())
+        discordance = (wins + losses) / len(common)
         out[label if not suite else f"{suite}/{label}"] = dict(
             suite=suite, group=label, n=len(common), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds),
-            d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp), wins=int((ds > 0).sum()), losses=int((ds < 0).sum()))
+            d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp), wins=wins, losses=losses,
+            mcnemar_p=mcnemar_exact_p(wins, losses), discordance=discordance,
+            n_resolve_5pt=episodes_to_resolve(discordance, RESOLVE_DELTA_SR))
     return out
 
 
@@ -240,13 +251,45 @@ def _num0(x) -> float:
     return float(x) if _isnum(x) else 0.0
 
 
+def _n_resolve(p: dict) -> str:
+    n = p.get("n_resolve_5pt", float("nan"))
+    return f"{math.ceil(n)}" if _isnum(n) and math.isfinite(n) else "– (< 5 % discordant)"
+
+
 def paired_table(paired: dict, suite: str | None = None, baseline: str = "no_imagination", keep=None) -> str:
-    """The rows of ``paired`` (of one suite; ``keep(group label)`` filters) as a Markdown table."""
-    rows = [[p["group"], str(p["n"]), f"{p['d_sr']:+.3f} [{p['d_sr_ci95'][0]:+.2f}, {p['d_sr_ci95'][1]:+.2f}]",
-             f"{p['d_spl']:+.3f} [{p['d_spl_ci95'][0]:+.2f}, {p['d_spl_ci95'][1]:+.2f}]", f"{p['wins']} / {p['losses']}"]
+    """The rows of ``paired`` (of one suite; ``keep(group label)`` filters) as a Markdown table:
+    wins / losses and the exact McNemar p first (the primary columns), then the paired intervals and
+    the episodes a 5-point SR difference would need at the observed discordance. Rows on fewer than
+    MIN_PAIRED_N episodes carry a warning."""
+    rows = [[p["group"] + (f" ⚠ n < {MIN_PAIRED_N}" if p["n"] < MIN_PAIRED_N else ""), str(p["n"]),
+             f"{p['wins']} / {p['losses']}", _f(p.get("mcnemar_p"), "{:.3f}"),
+             f"{p['d_sr']:+.3f} [{p['d_sr_ci95'][0]:+.2f}, {p['d_sr_ci95'][1]:+.2f}]",
+             f"{p['d_spl']:+.3f} [{p['d_spl_ci95'][0]:+.2f}, {p['d_spl_ci95'][1]:+.2f}]",
+             _pct(p.get("discordance")), _n_resolve(p)]
             for p in paired.values() if (suite is None or p["suite"] == suite) and (keep is None or keep(p["group"]))]
-    return _table(["group", "paired episodes", f"ΔSR vs {baseline} [95 % CI]", "ΔSPL [95 % CI]",
-                   "wins / losses"], rows) if rows else ""
+    return _table(["group", "paired episodes", "wins / losses", "McNemar p (exact)", f"ΔSR vs {baseline} [95 % CI]",
+                   "ΔSPL [95 % CI]", "discordant", "episodes to resolve ±5 pt SR"], rows) if rows else ""
+
+
+def resolution_line(paired: dict, suite: str | None = None) -> str:
+    """One sentence on what differences these paired episodes can resolve."""
+    ps = [p for p in paired.values() if suite is None or p["suite"] == suite]
+    if not ps:
+        return ""
+    n = max(p["n"] for p in ps)
+    need = [p["n_resolve_5pt"] for p in ps if _isnum(p.get("n_resolve_5pt")) and math.isfinite(p["n_resolve_5pt"])]
+    disc = [p["discordance"] for p in ps]
+
+    def span(lo, hi, fmt):
+        return fmt.format(lo) if fmt.format(lo) == fmt.format(hi) else f"{fmt.format(lo)}–{fmt.format(hi)}"
+    line = (f"Resolution: {n} paired episodes; {span(min(disc), max(disc), '{:.0%}')} of them discordant. At that "
+            f"discordance a 5-point SR difference needs ≈ {span(math.ceil(min(need)), math.ceil(max(need)), '{}')} "
+            "paired episodes (exact McNemar, alpha 0.05, power 0.8)" if need else
+            f"Resolution: {n} paired episodes; fewer than 5 % discordant, too few to resolve a 5-point SR difference")
+    line += "." if not need or min(need) <= n else f"; these {n} cannot."
+    if n < MIN_PAIRED_N:
+        line += f" ⚠ n < {MIN_PAIRED_N}: treat every difference here as anecdotal."
+    return line
 
 
 def paper_table1() -> str:
@@ -324,8 +367,9 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
         pt = paired_table(paired, suite if multi else None)
         if pt:
             lines += [f"## Paired against no_imagination (same episodes){title}", "",
-                      "Per-episode differences on the episodes both groups ran; an interval that excludes 0 "
-                      "is a difference these episodes resolve.", "", pt, ""]
+                      "Per-episode differences on the episodes both groups ran; wins / losses and the exact "
+                      "McNemar p are the primary columns; an interval that excludes 0 is a difference these "
+                      "episodes resolve.", "", pt, "", resolution_line(paired, suite if multi else None), ""]
         st = sweep_table(summary, suite)
         if st:
             lines += [f"## World-model fidelity sweep (noisy_oracle){title}", "", st, ""]

@@ -23,6 +23,39 @@ def bootstrap_ci(values, n_boot: int = 2000, alpha: float = 0.05, seed: int = 0)
     return (float(np.quantile(means, alpha / 2)), float(np.quantile(means, 1 - alpha / 2)))
 
 
+def mcnemar_exact_p(wins: int, losses: int) -> float:
+    """Two-sided exact McNemar p for paired binary outcomes: under H0 (no difference) each of the
+    ``wins + losses`` discordant episodes is a fair coin, so p = P(Binomial(n, 1/2) as or more
+    lopsided than observed), doubled, capped at 1. No discordant episode: p = 1."""
+    wins, losses = int(wins), int(losses)
+    if wins < 0 or losses < 0:
+        raise ValueError(f"wins and losses must be >= 0, got {wins}, {losses}")
+    n = wins + losses
+    if n == 0:
+        return 1.0
+    k = min(wins, losses)
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2.0 ** n
+    return float(min(1.0, 2.0 * tail))
+
+
+# z quantiles for the sample-size line (two-sided alpha 0.05, power 0.80).
+Z_ALPHA_2 = 1.959964
+Z_POWER_80 = 0.841621
+
+
+def episodes_to_resolve(discordance: float, delta: float = 0.05, z_alpha: float = Z_ALPHA_2,
+                        z_beta: float = Z_POWER_80) -> float:
+    """Paired episodes a McNemar test needs to resolve an SR difference ``delta`` with two-sided
+    alpha 0.05 and power 0.80 when a fraction ``discordance`` of episodes is discordant (Connor 1987):
+    n = (z_a sqrt(p_d) + z_b sqrt(p_d - delta^2))^2 / delta^2. A difference of ``delta`` needs at
+    least that many discordant pairs (p_d >= delta); below it the formula is undefined and the
+    result is nan."""
+    pd, d = float(discordance), abs(float(delta))
+    if not (d > 0.0) or not math.isfinite(pd) or pd < d or pd > 1.0:
+        return float("nan")
+    return float((z_alpha * math.sqrt(pd) + z_beta * math.sqrt(max(pd - d * d, 0.0))) ** 2 / (d * d))
+
+
 def summarize(results: list[dict]) -> dict:
     """{group: {sr, spl, dtg_m, ... , n}} with group = "variant" or "variant@world_model"."""
     groups = defaultdict(list)

@@ -1,6 +1,7 @@
 """evaluation/report.py: summary.json, report.md and plots from a results.jsonl fixture (no simulation)."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -9,6 +10,7 @@ import pytest
 
 from evaluation.report import (PAPER_TABLE2, group_label, paired_differences, render_report, summarize_results, table1, table2,
                                write_report)
+from evaluation.summary import episodes_to_resolve, mcnemar_exact_p
 
 ROOT = Path(__file__).resolve().parent.parent
 N_EP = 10
@@ -156,7 +158,27 @@ def test_paired_differences_use_the_common_episodes():
     assert q["d_sr"] == 0.5 and q["losses"] == 0 and q["d_sr_ci95"][0] > 0
     md = render_report(base + full + better)
     assert "Paired against no_imagination" in md and "Paired against full@layout" in md
-    assert "| full@oracle | 8 | +0.500" in md
+    assert "| full@oracle ⚠ n < 30 | 8 | 4 / 0 | 0.125 | +0.500" in md
+    assert q["mcnemar_p"] == pytest.approx(0.125) and q["discordance"] == 0.5
+    assert "⚠ n < 30" in md and "Resolution: 8 paired episodes" in md
+
+
+def test_mcnemar_exact_p_hand_computed():
+    # n = 6 discordant, 5 / 1: P(X <= 1) = (1 + 6) / 64, two-sided 14 / 64.
+    assert mcnemar_exact_p(5, 1) == pytest.approx(14 / 64)
+    assert mcnemar_exact_p(1, 5) == pytest.approx(14 / 64)
+    assert mcnemar_exact_p(3, 3) == 1.0 and mcnemar_exact_p(0, 0) == 1.0
+    assert mcnemar_exact_p(10, 0) == pytest.approx(2 / 1024)
+    with pytest.raises(ValueError):
+        mcnemar_exact_p(-1, 2)
+
+
+def test_episodes_to_resolve_hand_computed():
+    # Connor (1987): p_d = 0.12, delta = 0.05 -> (1.96 sqrt(.12) + 0.8416 sqrt(.1175))^2 / .0025.
+    want = (1.959964 * 0.12 ** 0.5 + 0.841621 * 0.1175 ** 0.5) ** 2 / 0.0025
+    assert episodes_to_resolve(0.12) == pytest.approx(want) and 370 < want < 380
+    assert episodes_to_resolve(0.3) > episodes_to_resolve(0.12)  # more discordance, more noise
+    assert math.isnan(episodes_to_resolve(0.03)) and math.isnan(episodes_to_resolve(float("nan")))
 
 
 def test_provenance_line_names_the_commits():
