@@ -319,9 +319,27 @@ def provenance_line(runs: list[dict]) -> str:
     return "code: " + ", ".join(f"commit {c} ({n} invocation{'s' if n > 1 else ''})" for c, n in sorted(by.items()))
 
 
+def completeness_table(summary: dict, manifest_episodes: int) -> str:
+    """How complete each group is against the manifest's episode count (a long study resumed over
+    several sittings reports what it has so far)."""
+    rows = [[k, f"{s['n']} / {manifest_episodes}", _pct(s["n"] / manifest_episodes if manifest_episodes else float("nan")),
+             "complete" if s["n"] >= manifest_episodes else "**partial**"] for k, s in summary.items()]
+    return _table(["group", "episodes done / manifest", "done", "state"], rows)
+
+
+def manifest_episode_count(out_dir: Path) -> int | None:
+    """The number of episodes in OUT/manifest.json, or None (absent or unreadable: no completeness table)."""
+    try:
+        eps = json.loads((Path(out_dir) / "manifest.json").read_text()).get("episodes")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return len(eps) if isinstance(eps, list) else None
+
+
 def render_report(results: list[dict], summary: dict | None = None, plots: list[str] = (),
-                  runs: list[dict] | None = None) -> str:
-    """report.md's text (pure). ``runs``: the lines of runs.jsonl, for the provenance line."""
+                  runs: list[dict] | None = None, manifest_episodes: int | None = None) -> str:
+    """report.md's text (pure). ``runs``: the lines of runs.jsonl, for the provenance line;
+    ``manifest_episodes``: the manifest's episode count, for the completeness table."""
     results = latest_results(results)
     summary = summarize_results(results) if summary is None else summary
     suites = sorted({str(r.get("suite", "")) for r in results})
@@ -338,6 +356,8 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
              _settings_line(results), ""]
     if runs is not None:
         lines += [provenance_line(runs), ""]
+    if manifest_episodes and not multi:
+        lines += ["## Completeness", "", completeness_table(summary, manifest_episodes), ""]
     paired = paired_differences(results)
     ns = {s["n"] for s in summary.values()}
     if len(ns) > 1:
@@ -521,7 +541,8 @@ def write_report(out_dir: Path, *, plots: bool = True, markdown: bool = True) ->
                 (pdir / name).unlink()  # a stale plot of an earlier run would mislead
         written += plot_paths
     if markdown:
-        text = render_report(results, summary, [str(p) for p in plot_paths], runs=read_results(out_dir / "runs.jsonl"))
+        text = render_report(results, summary, [str(p) for p in plot_paths], runs=read_results(out_dir / "runs.jsonl"),
+                             manifest_episodes=manifest_episode_count(out_dir))
         if plot_errors:
             text += "\nPlots that failed: " + "; ".join(plot_errors) + "\n"
         (out_dir / "report.md").write_text(text)

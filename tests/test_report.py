@@ -216,3 +216,16 @@ def test_trace_fields_do_not_change_the_report(results_dir, tmp_path):
     assert ((traced / "report.md").read_text(), (traced / "summary.json").read_text()) == plain
     assert result_trace_path(lines[1], traced) == traced / "traces/1.npz"
     assert result_trace_path(lines[0], traced) is None
+
+
+def test_report_says_how_complete_each_group_is(tmp_path):
+    lines = [_line("no_imagination", e, True) for e in range(4)] + [_line("frontier", e, False) for e in range(2)]
+    (tmp_path / "results.jsonl").write_text("".join(json.dumps(r) + "\n" for r in lines))
+    (tmp_path / "manifest.json").write_text(json.dumps(dict(format=2, suite="occlusion", episodes=[{}] * 4)))
+    write_report(tmp_path, plots=False)
+    md = (tmp_path / "report.md").read_text()
+    assert "| frontier | 2 / 4 | 50.0 % | **partial** |" in md
+    assert "| no_imagination | 4 / 4 | 100.0 % | complete |" in md
+    (tmp_path / "manifest.json").write_text("{not json")  # unreadable manifest: no table, no crash
+    write_report(tmp_path, plots=False)
+    assert "Completeness" not in (tmp_path / "report.md").read_text()
