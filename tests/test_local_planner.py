@@ -1,6 +1,7 @@
 """Local planner: path search, look-ahead in known free space, ruckig tracking, safety filter."""
 
 import heapq
+import dataclasses
 import math
 
 import numpy as np
@@ -157,12 +158,16 @@ class KinematicBase:
                                        s * self.v[0] + c * self.v[1], self.v[2]])
 
 
-def closed_loop(occ, start, goal_xy, ticks, config=CONFIG, stop_when_reached=True):
+def closed_loop(occ, start, goal_xy, ticks, config=CONFIG, stop_when_reached=True, reissue_ticks=0):
+    """``reissue_ticks`` > 0: the same goal re-issued with a new timestamp that often, as the
+    navigator does at every decision."""
     base = KinematicBase(start)
     memory = PlannerMemory()
     goal = NavigationGoal(xy=np.asarray(goal_xy, float), timestamp=0.0)
     commands, poses, statuses = [], [], []
     for k in range(ticks):
+        if reissue_ticks and k and k % reissue_ticks == 0:
+            goal = dataclasses.replace(goal, timestamp=k * DT)
         memory = local_planner_update(memory, occupancy=occ, pose=base.pose.copy(),
                                       base_velocity=base.v.copy(), goal=goal, time=k * DT,
                                       config=config, params=PARAMS)

@@ -8,11 +8,13 @@ import math
 import numpy as np
 
 from systems.control.grid_search import make_map_view
-from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command
+from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command, same_goal
 from systems.control.planner_config import LocalPlannerConfig
 from systems.types import FREE, OCCUPIED, UNKNOWN
 from systems.control.tracking import motion_is_safe, wrap_angle
-from tests.test_local_planner import PARAMS, KinematicBase, box_clearance, closed_loop, make_map
+from systems.control.local_planner import PlannerMemory, local_planner_update
+from systems.control.planner_config import NavigationGoal
+from tests.test_local_planner import DT, PARAMS, KinematicBase, box_clearance, closed_loop, make_map
 
 CONFIG = LocalPlannerConfig()
 HL, HW = 0.5 * PARAMS.footprint.length, 0.5 * PARAMS.footprint.width
@@ -154,3 +156,30 @@ def test_retreat_backs_along_a_corridor_that_gains_no_clearance_towards_seen_flo
     assert abs(np.hypot(*(end - pose[:2])) - CONFIG.escape_distance) < 1e-6 and end[0] < pose[0]
     off = dataclasses.replace(CONFIG, retreat_enabled=False)
     assert choose_maneuver(view, pose, None, 0.0, None, off, PARAMS, BOX) is None
+
+
+def test_a_goal_reissued_at_each_decision_does_not_end_a_held_maneuver():
+    """The navigator re-issues its goal every decision (0.5 s) with a new timestamp; a held maneuver
+    must end only when the goal point moves (calibration 5108: a reverse turn ended half-way at each
+    re-issue, the plain tracker turned the box back, and it stood frozen for 180 steps)."""
+    assert same_goal((1.0, 3.3, 0.95), (7.5, 3.3, 0.95)) and not same_goal((1.0, 3.3, 0.95), (1.0, 3.3, 1.0))
+    assert not same_goal(None, (1.0, 3.3, 0.95))
+    occ, start = hemmed_pose()
+    base, memory = KinematicBase(start), PlannerMemory()
+    goal = NavigationGoal(xy=np.array([1.0, 0.8]), timestamp=0.0)
+
+    def tick(k, g):
+        return local_planner_update(memory, occupancy=occ, pose=base.pose.copy(), base_velocity=base.v.copy(),
+                                    goal=g, time=k * DT, config=CONFIG, params=PARAMS)
+    for k in range(200):
+        memory = tick(k, goal)
+        if memory.maneuver is not None:
+            break
+        base.step(memory.command)
+    assert memory.maneuver is not None
+    held, k = memory.maneuver, k + 1
+    base.step(memory.command)
+    again = tick(k, dataclasses.replace(goal, timestamp=k * DT))  # the same point, re-issued
+    assert again.maneuver == held and again.status.detail == held.kind
+    moved = tick(k, NavigationGoal(xy=np.array([1.0, 1.0]), timestamp=k * DT))  # a new point ends it
+    assert moved.maneuver is None or moved.maneuver.goal_key[1:] == (1.0, 1.0)

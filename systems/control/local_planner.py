@@ -72,7 +72,7 @@ from models.go2.params import Go2Params
 from systems.control.grid_search import (MapView, PathPlan, hazard_distance, hazard_squares, make_map_view, map_key,
                                          plan_path)
 from systems.control.lookahead import select_lookahead
-from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command
+from systems.control.maneuvers import Maneuver, choose_maneuver, maneuver_command, same_goal
 from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
 from systems.control.tracking import (brake_command, clamp_command, free_arc_length, motion_is_safe, track_command,
                                       wrap_angle)
@@ -351,7 +351,7 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
             and np.all(np.abs(ref_v) <= step)):
         v, a = np.zeros(3), np.zeros(3)  # settled: exact zero instead of a creeping residual
     man = memory.maneuver
-    if man is not None and (box is None or man.goal_key != goal_key or time >= man.until - 1e-9):
+    if man is not None and (box is None or not same_goal(man.goal_key, goal_key) or time >= man.until - 1e-9):
         man = None
     if man is not None:  # a held fallback maneuver goes on while its command stays safe
         out_m = maneuver_command(man, view, pose, ref_v, ref_a, config, params, box)

@@ -58,9 +58,17 @@ class Maneuver:
 
     kind: str  # one of MANEUVERS
     until: float  # s, held until this time at most
-    goal_key: tuple | None  # the goal it was chosen for (a new goal ends it)
+    goal_key: tuple | None  # (timestamp, x, y) of the goal it was chosen for (see same_goal)
     point: tuple = (0.0, 0.0)  # world xy to walk to without turning
     yaw: float = 0.0  # rad, the heading a reverse_turn turns to
+
+
+def same_goal(a: tuple | None, b: tuple | None) -> bool:
+    """Whether two planner goal keys (timestamp, x, y) name the same goal point. A held maneuver
+    ends when the goal moves, not when the navigator re-issues the same point with a new
+    timestamp at its next decision: that re-issue used to end every reverse turn half-way, and the
+    plain tracker then turned the box back (calibration seed 5108: 180 steps frozen in place)."""
+    return a is not None and b is not None and tuple(a[1:]) == tuple(b[1:])
 
 
 def _body(p: np.ndarray, yaw: float, q) -> np.ndarray:
