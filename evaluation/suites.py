@@ -16,7 +16,8 @@ records the generator version (``scenes.generator.GENERATOR_VERSION``) and the s
 another generator version for ``--resume`` is an error (the scenes differ).
 
 Suites (:data:`SUITES`): ``objectnav`` (the apartment family; ``apartment`` is an alias),
-``occlusion``, ``unknown_risk``: :data:`DEFAULT_EPISODES` seeds each (0-49), or the seeds given.
+``occlusion``, ``unknown_risk``, ``homes`` (issue 15: hint-free multi-room homes, "find a <target>",
+500 steps): :data:`DEFAULT_EPISODES` seeds each (0-49), or the seeds given.
 A folder of scenario YAML files is a suite named after the folder (one episode per file, sorted
 by name). ``hm3d:EPISODES.json.gz`` lists the episodes of a habitat-lab ObjectNav-v1 episode file
 (fields as ``scenes/hm3d.py`` reads them); HM3D is licensed and not shipped, so a missing file is
@@ -38,7 +39,7 @@ MANIFEST_FORMAT = 2  # 2 adds generator_version and purpose; format 1 (generator
 DEFAULT_EPISODES = 50
 # Named procedural suites -> generator family.
 SUITES = {"objectnav": "apartment", "apartment": "apartment", "occlusion": "occlusion",
-          "unknown_risk": "unknown_risk"}
+          "unknown_risk": "unknown_risk", "homes": "homes"}
 DEFAULT_SEEDS = {name: tuple(range(DEFAULT_EPISODES)) for name in SUITES}
 HM3D_PREFIX = "hm3d:"
 SCENARIO_SUFFIXES = (".yaml", ".yml")
@@ -66,7 +67,7 @@ class Episode:
 class SuiteManifest:
     """The fixed episode list of a suite, written once per output folder."""
 
-    suite: str  # "objectnav" | "occlusion" | "unknown_risk" | folder name | "hm3d"
+    suite: str  # "objectnav" | "occlusion" | "unknown_risk" | "homes" | folder name | "hm3d"
     source: str  # how the list was made, e.g. "generator family occlusion, seeds 0-49"
     episodes: tuple[Episode, ...]
     format: int = MANIFEST_FORMAT

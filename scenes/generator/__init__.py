@@ -16,6 +16,20 @@ Families (:data:`FAMILIES`):
   occluded by furniture, not out of view or behind a wall). The target is 2-6 m geodesic away.
 - ``unknown_risk``: an occlusion scene plus a hazard (pit or clutter) that is hidden from the
   start camera behind furniture and lies within 1.5 m of every hazard-free shortest path.
+- ``homes`` (issue 15): hint-free multi-room ObjectNav episodes (:mod:`scenes.generator.homes`):
+  3-6 typed rooms of 50-120 m² in all (the same BSP layout and >= 1.0 m doors), furnished by the
+  room recipes plus 1-3 free-standing occluders (sofa, desk, shelf, cabinet, divider) tried per
+  room of 10 m² or more, each 0.8 m from the walls and from other furniture; a single target
+  instance placed by the recipe of its room type (toilet in a bathroom, bed in a bedroom, ...)
+  or, for half the small targets, in an occlusion set-up of that room that no doorway of the room
+  sees (``homes.BEHIND_P``). The target category (uniform over the goal categories) and a coin
+  are drawn once per seed (``homes.seed_choices``); the coin makes the target hidden from the
+  start camera (at most :data:`HIDDEN_MAX_FRACTION` of its surface samples seen: behind
+  furniture, a wall or out of view) with probability 0.75, else in view (at least 5 % seen). The
+  start has a uniform yaw in [0, 360), is 3-15 m geodesic from the success region and reaches it
+  at the footprint radius + 3 cm too (``homes.PATH_MARGIN``, so that the independent 2 cm lattice
+  check agrees); the instruction is only "find a <target>" (no room or landmark hint, as HM3D
+  ObjectNav); 500 steps.
 
 Every scene is solvable on the ground-truth grid at the Go2's footprint (``scenes.grid``: the
 circumscribed radius of the 0.70 x 0.31 m box, so the robot may turn anywhere on the way): a
@@ -49,10 +63,12 @@ import numpy as np
 from scenes.generator import checks
 from scenes.generator.apartment import gen_apartment
 from scenes.generator.constants import MAX_ATTEMPTS, ROBOT_RADIUS
+from scenes.generator.homes import gen_homes, seed_choices
 from scenes.generator.occlusion import gen_occlusion
 from scenes.scenario import Scenario, dump_scenario, parse_scenario
 
-FAMILIES = ("apartment", "occlusion", "unknown_risk")
+# Append only: a family's index seeds its random stream, so reordering would change every scene.
+FAMILIES = ("apartment", "occlusion", "unknown_risk", "homes")
 GENERATOR_VERSION = 2  # bump whenever a change alters any generated scene (see the history above)
 
 
@@ -87,10 +103,15 @@ def generate(family: str, seed: int) -> Scenario:
     name = f"{family}_{seed:04d}"
     counts: collections.Counter = collections.Counter()
     token = checks._REJECTS.set(counts)
+    # homes: the target category and the target-hidden coin are drawn once per seed, so that a
+    # rejected attempt does not redraw them (a redraw would favour what is easier to satisfy).
+    fixed = seed_choices(rng) if family == "homes" else {}
     try:
         for attempt in range(1, MAX_ATTEMPTS + 1):
             if family == "apartment":
                 sc = gen_apartment(rng, name)
+            elif family == "homes":
+                sc = gen_homes(rng, name, **fixed)
             else:
                 sc = gen_occlusion(rng, name, with_hazard=family == "unknown_risk")
             if sc is None:

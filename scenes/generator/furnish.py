@@ -26,7 +26,7 @@ class Furniture:
         return all(x0 + clearance - 1e-9 <= x <= x1 - clearance + 1e-9 and
                    y0 + clearance - 1e-9 <= y <= y1 - clearance + 1e-9 for x, y in poly)
 
-    def free(self, poly, rect, clearance=0.0) -> bool:
+    def free(self, poly, rect, clearance=0.0, margin=OBJECT_MARGIN) -> bool:
         if not self._inside(poly, rect, clearance):
             return False
         bx0, by0, bx1, by1 = aabb(poly)
@@ -34,7 +34,7 @@ class Furniture:
             zx0, zy0, zx1, zy1 = aabb(z)
             if bx0 < zx1 and zx0 < bx1 and by0 < zy1 and zy0 < by1:
                 return False
-        m = OBJECT_MARGIN
+        m = margin  # minimum gap to every other footprint on the floor
         for other, st in zip(self.polys, self.stacked):
             if st:
                 continue
@@ -58,11 +58,11 @@ class Furniture:
                         p.on is not None, p.role, p.kind))
         return out
 
-    def try_add(self, realised, rect, clearance_of) -> list[int] | None:
+    def try_add(self, realised, rect, clearance_of, margin=OBJECT_MARGIN) -> list[int] | None:
         for k, (obj, poly, st, role, kind) in enumerate(realised):
             if st:
                 continue
-            if not self.free(poly, rect, clearance_of(kind)):
+            if not self.free(poly, rect, clearance_of(kind), margin):
                 return None
             for k2 in range(k):  # parts of the same group must not overlap either
                 o2, q2, st2 = realised[k2][:3]
@@ -103,7 +103,10 @@ class Furniture:
                 return got
         return None
 
-    def place_open(self, rng, group: Group, room: Room, tries=PLACE_TRIES) -> list[int] | None:
+    def place_open(self, rng, group: Group, room: Room, tries=PLACE_TRIES,
+                   margin=OBJECT_MARGIN) -> list[int] | None:
+        """The group in the open (every part ``group.clearance`` from the walls and ``margin`` from
+        the other footprints); None if no try fits."""
         rect = self.layout.interior(room)
         x0, y0, x1, y1 = rect
         for _ in range(tries):
@@ -111,7 +114,7 @@ class Furniture:
             a = math.radians(rho)
             e_u, e_v = (math.cos(a), math.sin(a)), (-math.sin(a), math.cos(a))
             c = (rng.uniform(x0, x1), rng.uniform(y0, y1))
-            got = self.try_add(self.realise(group, c, e_u, e_v), rect, lambda kind: group.clearance)
+            got = self.try_add(self.realise(group, c, e_u, e_v), rect, lambda kind: group.clearance, margin)
             if got is not None:
                 return got
         return None
