@@ -36,11 +36,14 @@ from scenes.scenario import (CLUTTER_HEIGHT, ROOM_TYPES, Scenario, dump_scenario
                              wall_contains)
 from models.go2.params import load_go2_params
 
-ROOM_COUNT = {"apartment": (2, 5), "occlusion": (1, 3), "unknown_risk": (1, 3)}
+ROOM_COUNT = {"apartment": (2, 5), "occlusion": (1, 3), "unknown_risk": (1, 3), "homes": (3, 6)}
 MIN_DOOR_CLEAR = 1.0  # m
 VISIBLE_MAX = 0.01  # fraction of surface samples
 HAZARD_PATH_MAX = 1.5  # m
 GEODESIC_RANGE = (2.0, 6.0)  # m, occlusion families
+HOMES_GEODESIC_RANGE = (3.0, 15.0)  # m, homes
+HOMES_AREA = (50.0, 120.0)  # m², homes
+IN_VIEW_MIN = 0.02  # homes: a target not hidden (> VISIBLE_MAX) is clearly in view
 SAMPLES = 4000
 TOL = 0.03  # m: analytic samples on cylinders/spheres lie up to ~1.5 cm off the tessellated mesh
 SYMMETRIC = {"plant", "trash_can", "cat", "backpack", "table", "divider"}
@@ -381,6 +384,8 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
         fail("rooms", "untyped room")
     if family == "apartment" and not (6.0 <= fx1 - fx0 <= 14.0 and 6.0 <= fy1 - fy0 <= 14.0):
         fail("rooms", f"apartment size {fx1 - fx0:.1f} x {fy1 - fy0:.1f}")
+    if family == "homes" and not HOMES_AREA[0] - 1e-6 <= area <= HOMES_AREA[1] + 1e-6:
+        fail("rooms", f"homes area {area:.1f} m²")
     # closed outer walls
     for t in np.arange(0.0, 1.0, 0.005):
         for p in ((fx0 + t * (fx1 - fx0), fy0), (fx0 + t * (fx1 - fx0), fy1),
@@ -481,7 +486,8 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
         fail("footprint_path", fp["why"])
     rc = None
     if family != "apartment":
-        if not GEODESIC_RANGE[0] <= geo <= GEODESIC_RANGE[1]:
+        lo_g, hi_g = HOMES_GEODESIC_RANGE if family == "homes" else GEODESIC_RANGE
+        if not lo_g <= geo <= hi_g:
             fail("target_distance", f"geodesic {geo:.2f} m")
         rc = SceneRaycaster(scenario_mesh(sc))
         X_WC = camera_pose(sc)
@@ -499,9 +505,12 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
             exposed = max(exposed, visible(rc_bare, X_WC, pts, lambda h: h.instance_id == kb).mean())
         info["target_visible"] = worst
         info["target_exposed"] = exposed
-        if worst > VISIBLE_MAX:
+        if family == "homes":  # hidden (by anything) in most episodes, clearly in view in the others
+            if VISIBLE_MAX < worst < IN_VIEW_MIN:
+                fail("target_hidden", f"{100 * worst:.2f} % of the target visible: neither hidden nor in view")
+        elif worst > VISIBLE_MAX:
             fail("target_hidden", f"{100 * worst:.2f} % of the target visible")
-        if exposed <= 0.0:
+        if exposed <= 0.0 and family != "homes":
             fail("target_hidden", "target not in view even without furniture (hidden is not occlusion)")
     if family == "unknown_risk":
         if not sc.hazards:

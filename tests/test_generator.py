@@ -158,7 +158,8 @@ def test_target_start_solvable(family, seed):
     assert gt.geodesic_to_success(sc.start.xy) > 0
     if family != "apartment":
         assert len(sc.target_objects()) == 1
-        assert 2.0 <= gt.geodesic_to_success(sc.start.xy) <= 6.0
+        lo, hi = (3.0, 15.0) if family == "homes" else (2.0, 6.0)
+        assert lo <= gt.geodesic_to_success(sc.start.xy) <= hi
 
 
 @pytest.mark.parametrize("family,seed", [(f, s) for f in ("occlusion", "unknown_risk") for s in SEEDS])
