@@ -72,6 +72,9 @@ class EpisodeSpec:
     # HM3D episodes: the folder their scene_id is relative to (habitat's scenes_dir); "" = next to
     # the episode file or the working directory. Where the data lies, not part of the episode's key.
     scenes_dir: str = ""
+    # evaluation.instructions.INSTRUCTION_MODES: "manifest" keeps the manifest's instruction,
+    # "plain" / "hinted" rephrase it (a condition of the run, part of its key).
+    instruction_mode: str = "manifest"
 
     @property
     def condition(self) -> str:
@@ -80,6 +83,8 @@ class EpisodeSpec:
         latency = dict(self.extra).get("latency", "modelled")
         if latency != "modelled":
             parts.append(f"latency={latency}")
+        if self.instruction_mode != "manifest":
+            parts.append(f"instruction={self.instruction_mode}")
         return ",".join(parts)
 
     @property
@@ -134,6 +139,12 @@ def apply_episode(sc, spec: EpisodeSpec):
                                  yaw_deg=float(sc.start.yaw_deg if spec.start_yaw_deg is None else spec.start_yaw_deg))
     if spec.target and (spec.target != sc.target or spec.instruction != sc.instruction):
         changes.update(target=spec.target, instruction=spec.instruction)
+    if spec.instruction_mode != "manifest":
+        from evaluation.instructions import instruction_for
+
+        text = instruction_for(spec.instruction_mode, dataclasses.replace(sc, **changes))
+        if text != changes.get("instruction", sc.instruction):
+            changes["instruction"] = text
     if not changes:
         return sc
     src = sc.source_path
@@ -170,6 +181,7 @@ def run_spec(spec: EpisodeSpec) -> dict:
             cfg = dataclasses.replace(cfg, world_model=spec.world_model, world_model_config=world_model_config_of(
                 spec.world_model, dict(spec.world_model_config)))
         r = run_episode(sc, cfg)
+        r["instruction"] = getattr(getattr(sc, "scenario", sc), "instruction", None)  # the text the navigator got
         trace = r.pop("trace", None)  # an EpisodeTrace: travels as npz bytes, the parent writes it
         if trace is not None:
             try:

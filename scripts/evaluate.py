@@ -130,17 +130,23 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
             runs += [(v, wm, (), lat) for wm in wms]
             runs += [(v, SWEEP_WORLD_MODEL, point, lat) for point in grid]
     runs = list(dict.fromkeys(runs))
+    from evaluation.instructions import INSTRUCTION_MODES
+
+    modes = _split(getattr(args, "instruction", "manifest")) or ["manifest"]
+    bad = [m for m in modes if m not in INSTRUCTION_MODES]
+    if bad:
+        raise UsageError(f"--instruction: unknown mode(s) {', '.join(bad)}; known: {', '.join(INSTRUCTION_MODES)}")
     suite = getattr(args, "suite_name", None) or args.suite
     specs = []
-    for ep in episodes:
-        for v, wm, point, lat in runs:
-            specs.append(EpisodeSpec(
-                suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
-                max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
-                extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat)),
-                start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
-                instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
-                scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else ""))
+    for ep, (v, wm, point, lat), mode in itertools.product(episodes, runs, list(dict.fromkeys(modes))):
+        specs.append(EpisodeSpec(
+            suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
+            max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
+            extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat)),
+            start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
+            instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
+            scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else "",
+            instruction_mode=mode))
     return specs
 
 
@@ -255,6 +261,9 @@ def make_parser() -> argparse.ArgumentParser:
     ap.add_argument("--latency", default="modelled", help="modelled | flashworld | measured | fixed:SECONDS, or a "
                     "comma list of them; modelled (the backend's bench figure) keeps episodes deterministic "
                     "(imagination variants)")
+    ap.add_argument("--instruction", default="manifest", help="manifest | plain | hinted, or a comma list: the "
+                    "manifest's instructions, the target only ('find a chair'), or a landmark hint ('find the chair "
+                    "near the desk'; evaluation/instructions.py); a mode other than manifest is a condition of the run")
     ap.add_argument("--workers", type=int, default=None, help="parallel episodes (local default 1; ray default: "
                     "the cluster's CPUs)")
     ap.add_argument("--executor", default="local", choices=EXECUTORS)

@@ -209,6 +209,7 @@ def test_hm3d_suite_lists_episodes_or_says_the_data_is_missing(tmp_path):
     (["--suite", "occlusion", "--seeds", "0", "--variants", "full", "--sweep", "depth=1"], "not a numeric noisy_oracle"),
     (["--suite", "occlusion", "--seeds", "0", "--episodes", "3"], "has only 1 episodes"),
     (["--suite", "occlusion", "--seeds", "0", "--executor", "ray"], "optional dependency 'ray'"),
+    (["--suite", "occlusion", "--seeds", "0", "--instruction", "whispered"], "--instruction: unknown mode"),
 ])
 def test_cli_bad_input_exit_code_2(tmp_path, capsys, monkeypatch, argv, pattern):
     monkeypatch.setitem(sys.modules, "ray", None)  # ray is not installed (and must not be found)
@@ -247,6 +248,33 @@ def test_specs_sweep_and_world_models(tmp_path):
     specs = ev.build_specs(args, eps)
     assert sorted(s.condition for s in specs) == ["miss_rate=0", "miss_rate=0,latency=fixed:3", "miss_rate=1",
                                                   "miss_rate=1,latency=fixed:3"]
+
+
+def test_instruction_modes_are_conditions_and_rephrase_only_the_instruction(tmp_path):
+    from evaluation.instructions import hint_landmark, instruction_for, plain_instruction
+    from evaluation.runner import apply_episode, load_spec_scenario
+
+    ev = load_evaluate()
+    args = ev.make_parser().parse_args(["--suite", "occlusion", "--variants", "no_imagination", "--out", str(tmp_path),
+                                        "--instruction", "manifest,plain,hinted"])
+    eps = build_manifest("occlusion", [0, 1, 2, 3]).episodes
+    specs = ev.build_specs(args, eps)
+    assert [s.condition for s in specs[:3]] == ["", "instruction=plain", "instruction=hinted"]
+    assert specs[0].key == "occlusion/occlusion_0000/no_imagination/none"  # manifest: the key as before
+    for spec in specs:
+        sc = apply_episode(load_spec_scenario(spec), spec)
+        assert sc.target == spec.target and list(sc.start.xy) == list(spec.start_xy)  # the episode is unchanged
+        if spec.instruction_mode == "manifest":
+            assert sc.instruction == spec.instruction
+        elif spec.instruction_mode == "plain":
+            assert sc.instruction == plain_instruction(spec.target) and " near " not in sc.instruction
+        else:
+            lm = hint_landmark(sc)
+            assert lm is not None  # the occlusion family always has furniture beside its target
+            assert sc.instruction.endswith(f"near the {lm.replace('_', ' ').replace('tv monitor', 'tv')}")
+    assert plain_instruction("trash_can") == "find a trash can" and plain_instruction("armchair") == "find an armchair"
+    with pytest.raises(ValueError, match="unknown instruction mode"):
+        instruction_for("whispered", sc)
 
 
 def test_world_model_config_reaches_the_episode_world_model():
