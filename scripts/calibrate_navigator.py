@@ -6,7 +6,7 @@
         --out docs/results/v3/calibration/sweep_value_map.jsonl [--workers 2]
 
 Each config overrides fields of the variant's NavigatorConfig: ``vm.NAME`` (ValueMapParams),
-``nav.NAME`` (NavigatorParams), ``prog.NAME`` (ProgressParams), ``plan.NAME`` (LocalPlannerConfig),
+``nav.NAME`` (NavigatorParams), ``sel.NAME`` (SelectorParams), ``prog.NAME`` (ProgressParams), ``plan.NAME`` (LocalPlannerConfig),
 ``_variant`` (default no_imagination). One JSON line per episode
 (name, seed, outcome, steps, spl, first sighting, failure class); with --traces DIR each episode's
 trace is kept there for the inspector; lines already in --out are skipped (resumable).
@@ -38,7 +38,8 @@ def _run(job):
     nav = navigator_config_for_variant(variant)
     vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
     prog = dataclasses.replace(nav.navigator.progress, **{k[5:]: v for k, v in overrides.items() if k.startswith("prog.")})
-    npar = dataclasses.replace(nav.navigator, progress=prog,
+    sel = dataclasses.replace(nav.navigator.selector, **{k[4:]: v for k, v in overrides.items() if k.startswith("sel.")})
+    npar = dataclasses.replace(nav.navigator, progress=prog, selector=sel,
                                **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
     plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
     from evaluation.failures import classify  # noqa: PLC0415
@@ -86,7 +87,7 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="calibrate_navigator.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", default="occlusion")
-    ap.add_argument("--seeds", required=True, help="A-B (inclusive), calibration range")
+    ap.add_argument("--seeds", required=True, help="A-B (inclusive) or a comma list of seeds and ranges, calibration range")
     ap.add_argument("--max-steps", type=int, default=300)
     ap.add_argument("--configs", required=True, help="JSON {name: {override: value}}")
     ap.add_argument("--out", type=Path, required=True)
@@ -95,8 +96,10 @@ def main(argv=None) -> int:
                     help="folder for each episode's trace (npz; figures: evaluation.inspect.inspect_figure)")
     a = ap.parse_args(argv)
     try:
-        lo, hi = (int(x) for x in a.seeds.split("-"))
-        seeds = range(lo, hi + 1)
+        seeds = []
+        for part in a.seeds.split(","):
+            lo, _, hi = part.partition("-")
+            seeds += range(int(lo), int(hi or lo) + 1)
         check_seeds(seeds, "calibration")
         configs = json.loads(a.configs)
         if not isinstance(configs, dict) or not configs:
