@@ -44,7 +44,7 @@ def map_key(occupancy: OccupancyMap) -> tuple:
 class MapView:
     """Boolean layers of one OccupancyMap, copied once; immutable and shared between copies."""
 
-    __slots__ = ("key", "origin", "resolution", "shape", "hazard", "free", "unknown")
+    __slots__ = ("key", "origin", "resolution", "shape", "hazard", "free", "unknown", "_cache")
 
     def __init__(self, occupancy: OccupancyMap):
         cells = np.asarray(occupancy.cells)
@@ -57,6 +57,17 @@ class MapView:
         self.unknown = ~(self.hazard | self.free)  # UNKNOWN and any unexpected code
         for a in (self.hazard, self.free, self.unknown):
             a.flags.writeable = False
+        self._cache = {}  # derived, deterministic data of this view (see ``cached``)
+
+    def cached(self, key, make):
+        """``make()``, computed once per view and key (the view is immutable, so is the value)."""
+        try:
+            cache = self._cache
+        except AttributeError:  # a view built without __init__ (unpickled)
+            cache = self._cache = {}
+        if key not in cache:
+            cache[key] = make()
+        return cache[key]
 
     def __deepcopy__(self, memo):
         return self  # immutable
@@ -519,6 +530,137 @@ def _push_vertices(path: np.ndarray, win: _Window, preferred: float) -> np.ndarr
     return path
 
 
+def _ellipse_window(view: MapView, start: np.ndarray, goal: np.ndarray, D: float, L: float,
+                    f: int) -> tuple[int, int, int, int]:
+    """Fine rows / cols (aligned to f) of the bounding box of the ellipse |p - start| +
+    |p - goal| <= L (grown by two coarse cells), clipped to the map."""
+    H, W = view.shape
+    res = view.resolution
+    centre, a = 0.5 * (start + goal), 0.5 * L + 2 * res * f
+    b = math.sqrt(max(a * a - 0.25 * D * D, 0.0))
+    u = (goal - start) / D if D > 1e-9 else np.array([1.0, 0.0])
+    half = np.sqrt((a * u) ** 2 + (b * u[::-1]) ** 2)
+    (r0, c0), (r1, c1) = view.cell_of(centre - half), view.cell_of(centre + half)
+    r0, c0 = max(int(r0), 0) // f * f, max(int(c0), 0) // f * f
+    r1, c1 = -(-min(int(r1) + 1, H) // f) * f, -(-min(int(c1) + 1, W) // f) * f
+    return (r0, r1, c0, c1)
+
+
+class _OutsideWindow(Exception):
+    """A line-of-sight test of a ``_SubWindow`` left it: its answer would differ from the
+    whole-map window's."""
+
+
+class _SubWindow(_Window):
+    """A window that stands in for the whole-map window (rows [0, Hf) x cols [0, Wf)): its codes
+    are the whole-map window's where it has them (the inflation is exact per cell), and a query
+    of a cell outside it but inside the whole-map window raises ``_OutsideWindow`` instead of
+    answering "inflated"."""
+
+    def __init__(self, view, r0, r1, c0, c1, f, radius, unknown_cost, turn_radius, passage_cost, full_shape):
+        super().__init__(view, r0, r1, c0, c1, f, radius, unknown_cost, turn_radius, passage_cost)
+        self.full_shape = full_shape
+
+    def fine_code(self, pts):
+        ij = np.floor((pts - self.view.origin) / self.view.resolution).astype(np.int64)
+        rr, cc = ij[:, 1] - self.r0, ij[:, 0] - self.c0
+        h, w = self.code.shape
+        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        if ok.all():
+            return self.code[rr, cc]
+        Hf, Wf = self.full_shape
+        inside_full = (ij[:, 1] >= 0) & (ij[:, 1] < Hf) & (ij[:, 0] >= 0) & (ij[:, 0] < Wf)
+        if (inside_full & ~ok).any():
+            raise _OutsideWindow
+        return np.where(ok, self.code[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 1)
+
+
+def _whole_map_nodes(view: MapView, f: int, radius: float) -> int:
+    """Coarse cells of the whole-map window that are not blocked (its search graph's size)."""
+    H, W = view.shape
+
+    def count():
+        infl = inflated_mask(view, 0, -(-H // f) * f, 0, -(-W // f) * f, radius)
+        blocked = infl if f == 1 else _pool_any(infl, f)
+        return int(blocked.size - np.count_nonzero(blocked))
+
+    return view.cached(("whole_map_nodes", f, float(radius)), count)
+
+
+# Ellipse bounds (factors of the largest finite bound) tried before the whole-map search.
+_UNBOUNDED_FACTORS = (2.0, 4.0)
+
+
+def _unbounded_search(view: MapView, start: np.ndarray, goal: np.ndarray, cfg: LocalPlannerConfig,
+                      D: float, f: int, radius: float, turn_radius: float, tight: bool,
+                      finite_bounds: list, preferred: float):
+    """The whole-map try of ``plan_path`` (cost bound inf), answered by the search inside a
+    larger ellipse (bound L) when that gives provably the same (found, path); None otherwise
+    (the caller then searches the whole map).
+
+    Why it is the same. scipy's Dijkstra (a binary heap of (-distance, node), lazy deletion;
+    ``limit`` gates each relaxation by ``next <= limit``; weights > 0) scans the nodes in the
+    order (distance, -node index) and a node's predecessor is the first scanned neighbour that
+    reaches its final distance; so the distances <= L and predecessors of those nodes are pure
+    functions of the graph, the same with any ``limit`` >= L and under any order-preserving
+    renumbering of the nodes (the ellipse window numbers its cells row-major like the whole
+    map). Every path of real cost C from the start cell s to the goal cell g (cost per metre
+    >= 1) keeps |c - start| + |c - goal| <= C + |c_s - start| + |c_g - goal| for its cell
+    centres c; so if the goal is reached inside the ellipse at cost d with d + |c_s - start| +
+    |c_g - goal| < L + 2 cells (the ellipse test's margin), every optimal path to g, and every
+    neighbour that could have been a predecessor on one (it lies on a path of the same cost),
+    lies inside the ellipse: same distance, same chain of predecessors. A snapped start also
+    needs its whole snap box inside the window; a goal that is not reached (snapping on the
+    whole map) is not handled here. The string pulling and corner pushing run on the ellipse
+    window's cells (identical to the whole map's) and give up (``_OutsideWindow``) where they
+    would look outside it. ``nodes`` is the whole-map graph's size, as the whole-map try reports.
+    """
+    if not finite_bounds or cfg.unknown_cost < 0 or cfg.passage_cost < 0:
+        return None
+    H, W = view.shape
+    full_shape = (-(-H // f) * f, -(-W // f) * f)
+    res, cell = view.resolution, view.resolution * f
+    base = max(finite_bounds)
+    for factor in _UNBOUNDED_FACTORS:
+        L = factor * base
+        window = _ellipse_window(view, start, goal, D, L, f)
+        if window == (0, full_shape[0], 0, full_shape[1]):
+            return None  # the ellipse covers the whole map: nothing to gain
+        if window[1] <= window[0] or window[3] <= window[2]:
+            return None
+        win = _SubWindow(view, *window, f, radius, cfg.unknown_cost, turn_radius, cfg.passage_cost, full_shape)
+        Hc, Wc = win.blocked.shape
+        si, sj = (int(v) for v in win.coarse_of(start))
+        if not (0 <= si < Hc and 0 <= sj < Wc):
+            return None
+        if win.blocked[si, sj]:
+            # The start snap box [si - n, si + n] must be the whole map's: inside the window,
+            # or cut where the whole-map window is cut.
+            n = int(math.ceil(max(cfg.start_snap_radius, cfg.start_escape_radius) / win.cell))
+            if ((si - n < 0 and win.r0 != 0) or (sj - n < 0 and win.c0 != 0)
+                    or (si + n + 1 > Hc and win.r1 != full_shape[0])
+                    or (sj + n + 1 > Wc and win.c1 != full_shape[1])):
+                return None
+        found = _search(win, start, goal, cfg, L, tight)
+        if found.path is None:
+            if found.detail == "goal_beyond_bound":
+                continue  # not reached inside this ellipse: a larger one
+            return None  # start / goal trouble: the whole map decides
+        if found.detail not in ("", "start_snapped"):
+            return None
+        e_s = float(np.hypot(*(found.path[1] - start)))
+        e_g = float(np.hypot(*(found.path[-2] - goal)))
+        if not found.cost * (1.0 + 1e-9) + e_s + e_g + 1e-6 < L + 2 * cell:
+            continue
+        try:
+            path = _push_vertices(_shorten(found.path, win), win, preferred)
+        except _OutsideWindow:
+            return None
+        found.nodes = _whole_map_nodes(view, f, radius)
+        return found, path
+    return None
+
+
 def _fine_cell_blocked(view: MapView, xy: np.ndarray, radius: float) -> bool:
     """Whether the fine cell of ``xy`` lies in the inflation (or outside the map)."""
     r, c = (int(v) for v in view.cell_of(xy))
@@ -554,30 +696,30 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
     if f > 1 and config.fine_fallback:
         tries.append((1, bounds[0]))
     snapped = None  # a coarse path that ends short of the goal (goal snapped)
+    preferred = params.planning_radius + config.path_clearance_margin
     for f, L in tries:
         if snapped is not None and f > 1:
             continue  # the coarse grid already answered "not there": only the fine try is left
         full = (0, -(-H // f) * f, 0, -(-W // f) * f)
-        if math.isfinite(L):
-            # Bounding box of the ellipse |p - start| + |p - goal| <= L, on the coarse grid.
-            centre, a = 0.5 * (start + goal), 0.5 * L + 2 * res * f
-            b = math.sqrt(max(a * a - 0.25 * D * D, 0.0))
-            u = (goal - start) / D if D > 1e-9 else np.array([1.0, 0.0])
-            half = np.sqrt((a * u) ** 2 + (b * u[::-1]) ** 2)
-            (r0, c0), (r1, c1) = view.cell_of(centre - half), view.cell_of(centre + half)
-            r0, c0 = max(int(r0), 0) // f * f, max(int(c0), 0) // f * f
-            r1, c1 = -(-min(int(r1) + 1, H) // f) * f, -(-min(int(c1) + 1, W) // f) * f
-            window = (r0, r1, c0, c1)
-        else:
-            window = full
+        window = _ellipse_window(view, start, goal, D, L, f) if math.isfinite(L) else full
         if window[1] <= window[0] or window[3] <= window[2]:
             continue
-        win = _Window(view, *window, f, radius, config.unknown_cost, turn_radius, config.passage_cost)
-        found = _search(win, start, goal, config, L, tight)
+        fast = None
+        if not math.isfinite(L):
+            # The whole-map search, answered exactly by a search inside a larger ellipse when
+            # that provably gives the same path (``_unbounded_search``); else the whole map.
+            fast = _unbounded_search(view, start, goal, config, D, f, radius, turn_radius, tight,
+                                     [b for b in bounds if math.isfinite(b)], preferred)
+        if fast is not None:
+            found, path = fast
+        else:
+            win = _Window(view, *window, f, radius, config.unknown_cost, turn_radius, config.passage_cost)
+            found = _search(win, start, goal, config, L, tight)
+            path = None
+            if found.path is not None:
+                path = _push_vertices(_shorten(found.path, win), win, preferred)
         nodes += found.nodes
         if found.path is not None:
-            path = _shorten(found.path, win)
-            path = _push_vertices(path, win, params.planning_radius + config.path_clearance_margin)
             plan = PathPlan(status="ok", detail=found.detail, path=path,
                             cost=found.cost, goal_xy=found.goal_used, cost_bound=L, nodes=nodes)
             short = float(np.hypot(*(np.asarray(found.goal_used) - goal)))
