@@ -419,7 +419,18 @@ def _yerr(s: dict, key: str):
     return (max(0.0, v - lo), max(0.0, hi - v))
 
 
+UPPER_BOUND_WORLD_MODELS = ("oracle", "noisy_oracle")  # read the true scene: simulation-only upper bounds
+
+
+def is_upper_bound(label: str) -> bool:
+    """A group that reads the true scene (an oracle world model): drawn and labelled as an upper bound."""
+    wm = label.split("/")[-1].split("[")[0].partition("@")[2]
+    return wm in UPPER_BOUND_WORLD_MODELS
+
+
 def plot_sr_spl(summary: dict, path: Path) -> Path:
+    """SR and SPL per group with their 95 % intervals, n on every bar; oracle groups hatched and
+    named "(upper bound)"; ours only (paper numbers have their own panel elsewhere)."""
     import numpy as np
 
     names = list(summary)
@@ -429,12 +440,20 @@ def plot_sr_spl(summary: dict, path: Path) -> Path:
     for off, key, label in ((-0.2, "sr", "SR"), (0.2, "spl", "SPL")):
         vals = [summary[n][key] if _isnum(summary[n][key]) else 0.0 for n in names]
         err = np.array([_yerr(summary[n], key) for n in names]).T.reshape(2, -1)
-        ax.bar(x + off, vals, 0.4, yerr=err, capsize=3, label=f"{label} (95 % CI)")
+        bars = ax.bar(x + off, vals, 0.4, yerr=err, capsize=3, label=f"{label} (95 % CI)",
+                      color="C0" if key == "sr" else "C1")
+        for b, n in zip(bars, names):
+            if is_upper_bound(n):
+                b.set_hatch("//")
+                b.set_alpha(0.55)
+            ax.text(b.get_x() + b.get_width() / 2, 0.01, f"n={summary[n]['n']}", ha="center", va="bottom",
+                    fontsize=6, rotation=90, color="white" if b.get_height() > 0.15 else "black")
     ax.set_xticks(x)
-    ax.set_xticklabels(names, rotation=30, ha="right", fontsize=8)
+    ax.set_xticklabels([n + (" (upper bound)" if is_upper_bound(n) else "") for n in names],
+                       rotation=30, ha="right", fontsize=8)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("rate")
-    ax.set_title("SR and SPL per group (this project's suites)")
+    ax.set_title("SR and SPL per group (ours; hatched: oracle = upper bound)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)

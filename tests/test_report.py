@@ -229,3 +229,10 @@ def test_report_says_how_complete_each_group_is(tmp_path):
     (tmp_path / "manifest.json").write_text("{not json")  # unreadable manifest: no table, no crash
     write_report(tmp_path, plots=False)
     assert "Completeness" not in (tmp_path / "report.md").read_text()
+
+
+def test_oracle_groups_are_upper_bounds():
+    from evaluation.report import is_upper_bound
+
+    assert is_upper_bound("full@oracle") and is_upper_bound("occlusion/n1@noisy_oracle[miss_rate=0.3]")
+    assert not is_upper_bound("full@layout") and not is_upper_bound("no_imagination") and not is_upper_bound("frontier")
