@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 
+from scenes.generator.homes import homes_instruction
 from scenes.generator.recipes import LANDMARKS, say
 
 INSTRUCTION_MODES = ("manifest", "plain", "hinted")
@@ -27,14 +28,9 @@ INSTRUCTION_MODES = ("manifest", "plain", "hinted")
 HINT_RADIUS_M = 2.0
 
 
-def _article(word: str) -> str:
-    return "an" if word[:1].lower() in "aeiou" else "a"
-
-
 def plain_instruction(target: str) -> str:
-    """ "find a <target>" (the target category only)."""
-    t = say(target)
-    return f"find {_article(t)} {t}"
+    """ "find a <target>" (the target category only): the homes family's own phrasing."""
+    return homes_instruction(target)
 
 
 def _target_instance(scenario):
