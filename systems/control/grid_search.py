@@ -22,6 +22,8 @@ from systems.nputil import column_max, column_min
 from systems.types import FREE, NEGATIVE, OCCUPIED, OccupancyMap
 
 _SQRT2 = math.sqrt(2.0)
+# The clip ufunc np.clip ends in (its Python wrappers cost more than small clips themselves).
+_clip = getattr(getattr(np, "_core", None), "umath", np).clip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -106,9 +108,19 @@ def hazard_squares(view: MapView, points: np.ndarray,
     the points' bounding box grown by ``reach``."""
     res = view.resolution
     H, W = view.shape
-    lo = np.floor((column_min(points) - reach - view.origin) / res).astype(int)
-    hi = np.floor((column_max(points) + reach - view.origin) / res).astype(int) + 1
-    c0, r0, c1, r1 = int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
+    # Scalar float arithmetic: the same IEEE operations as the (2,)-array expressions
+    # floor((column_min(points) - reach - origin) / res), at a fraction of the overhead.
+    if points.dtype == np.float64 and view.origin.dtype == np.float64:
+        ox, oy = float(view.origin[0]), float(view.origin[1])
+        xs, ys = points[:, 0], points[:, 1]
+        c0 = math.floor((float(xs.min()) - reach - ox) / res)
+        r0 = math.floor((float(ys.min()) - reach - oy) / res)
+        c1 = math.floor((float(xs.max()) + reach - ox) / res) + 1
+        r1 = math.floor((float(ys.max()) + reach - oy) / res) + 1
+    else:
+        lo = np.floor((column_min(points) - reach - view.origin) / res).astype(int)
+        hi = np.floor((column_max(points) + reach - view.origin) / res).astype(int) + 1
+        c0, r0, c1, r1 = int(lo[0]), int(lo[1]), int(hi[0]), int(hi[1])
     if r0 >= 0 and c0 >= 0 and r1 <= H and c1 <= W:
         rr, cc = np.nonzero(view.hazard[r0:r1, c0:c1])
     else:  # the box sticks out of the map: the outside is hazardous
@@ -127,6 +139,26 @@ def _square_distances(pts: np.ndarray, x0: np.ndarray, y0: np.ndarray, res: floa
     return np.sqrt(dx * dx + dy * dy)
 
 
+def _square_min_distances(pts: np.ndarray, x0: np.ndarray, y0: np.ndarray, res: float) -> np.ndarray:
+    """``_square_distances(pts, x0, y0, res).min(axis=1)``, bit for bit, with fewer (K, N)
+    temporaries: x0 - p is the exact negative of p - x0 (rounding is symmetric), and the square
+    root is taken after the minimum (a correctly rounded sqrt is monotone)."""
+    u = np.subtract(x0[None, :], pts[:, 0:1])  # x0 - px
+    v = np.negative(u)
+    v -= res  # (px - x0) - res
+    np.maximum(u, v, out=u)
+    np.maximum(u, 0.0, out=u)
+    u *= u
+    w = np.subtract(y0[None, :], pts[:, 1:2])
+    np.negative(w, out=v)
+    v -= res
+    np.maximum(w, v, out=w)
+    np.maximum(w, 0.0, out=w)
+    w *= w
+    u += w
+    return np.sqrt(u.min(axis=1))
+
+
 def hazard_distance(view: MapView, points: np.ndarray, reach: float,
                     squares: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """Exact distance (m) from each point to the nearest hazard cell square, capped at ``reach``.
@@ -138,14 +170,44 @@ def hazard_distance(view: MapView, points: np.ndarray, reach: float,
     if len(pts) == 0:
         return np.zeros(0)
     x0, y0 = hazard_squares(view, pts, reach) if squares is None else squares
-    best = np.full(len(pts), float(reach))
     if len(x0) == 0:
-        return best
+        return np.full(len(pts), float(reach))
     step = max(1, 200_000 // len(x0))
+    if step >= len(pts):
+        return np.minimum(float(reach), _square_min_distances(pts, x0, y0, view.resolution))
+    best = np.full(len(pts), float(reach))
     for k in range(0, len(pts), step):
-        d = _square_distances(pts[k:k + step], x0, y0, view.resolution).min(axis=1)
+        d = _square_min_distances(pts[k:k + step], x0, y0, view.resolution)
         best[k:k + step] = np.minimum(best[k:k + step], d)
     return best
+
+
+def segment_clear(view: MapView, a: np.ndarray, b: np.ndarray, spacing: float, need: float,
+                  squares: tuple[np.ndarray, np.ndarray]) -> bool:
+    """``(hazard_distance(view, segment_samples(a, b, spacing), reach, squares)[1:] >= need).all()``
+    for any ``reach`` > ``need``, exactly, checking only the squares that can come within
+    ``need`` of the segment: a square whose centre lies >= need + res / sqrt(2) + 1 um from the
+    segment a -> b is farther than ``need`` from every sample on it."""
+    x0, y0 = squares
+    if len(x0) == 0:
+        return True  # (segment_samples gives >= 2 samples)
+    res = view.resolution
+    half = 0.5 * res
+    d0, d1 = float(b[0] - a[0]), float(b[1] - a[1])
+    cx = x0 + (half - float(a[0]))
+    cy = y0 + (half - float(a[1]))
+    L2 = d0 * d0 + d1 * d1
+    if L2 > 0:
+        t = (cx * d0 + cy * d1) / L2
+        _clip(t, 0.0, 1.0, out=t)
+        cx -= t * d0
+        cy -= t * d1
+    r = need + res / _SQRT2 + 1e-6
+    near = (cx * cx + cy * cy) < r * r
+    if not near.any():
+        return True
+    seg = segment_samples(a, b, spacing)
+    return bool((_square_min_distances(seg[1:], x0[near], y0[near], res) >= need).all())
 
 
 def footprint_ok(view: MapView, pts: np.ndarray, radius: float, margin: float) -> np.ndarray:
@@ -588,7 +650,7 @@ def _whole_map_nodes(view: MapView, f: int, radius: float) -> int:
 
 
 # Ellipse bounds (factors of the largest finite bound) tried before the whole-map search.
-_UNBOUNDED_FACTORS = (2.0, 4.0)
+_UNBOUNDED_FACTORS = (1.6, 2.5, 5.0)
 
 
 def _unbounded_search(view: MapView, start: np.ndarray, goal: np.ndarray, cfg: LocalPlannerConfig,

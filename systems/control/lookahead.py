@@ -9,8 +9,18 @@ import math
 import numpy as np
 
 from models.go2.params import Go2Params
-from systems.control.grid_search import MapView, clearance_margins, hazard_distance, hazard_squares, segment_samples
+from systems.control.grid_search import (MapView, clearance_margins, hazard_distance, hazard_squares, segment_clear,
+                                         segment_samples)
 from systems.control.planner_config import LocalPlannerConfig, passage_radius
+
+# The clip ufunc np.clip ends in (np.clip's Python wrappers cost more than the clipping here).
+_clip = getattr(getattr(np, "_core", None), "umath", np).clip
+
+
+def _norms(d: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(d, axis=1)`` of an (N, 2) array, bit for bit (sqrt of x*x + y*y)."""
+    x, y = d[:, 0], d[:, 1]
+    return np.sqrt(x * x + y * y)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -27,29 +37,32 @@ class LookAhead:
 def _known(view: MapView, pts: np.ndarray, robot_xy: np.ndarray, free_radius: float) -> np.ndarray:
     """Known-free samples: a FREE cell, or within ``free_radius`` of the robot (the body stands
     there; OCCUPIED/NEGATIVE cells are excluded by the clearance test anyway)."""
-    return _free(view, pts) | (np.linalg.norm(pts - robot_xy, axis=1) <= free_radius)
+    return _free(view, pts) | (_norms(pts - robot_xy) <= free_radius)
 
 
 def _free(view: MapView, pts: np.ndarray) -> np.ndarray:
     rr, cc = view.cell_of(pts)
-    inb = view.in_bounds(rr, cc)
-    return view.free[np.clip(rr, 0, view.shape[0] - 1), np.clip(cc, 0, view.shape[1] - 1)] & inb
+    H, W = view.shape
+    inb = (rr >= 0) & (rr < H) & (cc >= 0) & (cc < W)
+    if inb.all():
+        return view.free[rr, cc]
+    return view.free[_clip(rr, 0, H - 1), _clip(cc, 0, W - 1)] & inb
 
 
 def path_arclength(path: np.ndarray) -> np.ndarray:
-    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    return np.concatenate([[0.0], np.cumsum(_norms(np.diff(path, axis=0)))])
 
 
 def _point_at(path: np.ndarray, s_cum: np.ndarray, s: np.ndarray) -> np.ndarray:
-    s = np.clip(s, 0.0, s_cum[-1])
-    k = np.clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(path) - 2)
+    s = _clip(s, 0.0, s_cum[-1])
+    k = _clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(path) - 2)
     seg = np.maximum(s_cum[k + 1] - s_cum[k], 1e-12)
     t = ((s - s_cum[k]) / seg)[:, None]
     return path[k] + t * (path[k + 1] - path[k])
 
 
 def _tangent_at(path: np.ndarray, s_cum: np.ndarray, s: float) -> float | None:
-    k = int(np.clip(np.searchsorted(s_cum, s, side="right") - 1, 0, len(path) - 2))
+    k = min(max(int(np.searchsorted(s_cum, s, side="right")) - 1, 0), len(path) - 2)
     for kk in list(range(k, len(path) - 1)) + list(range(k - 1, -1, -1)):
         d = path[kk + 1] - path[kk]
         if np.hypot(*d) > 1e-9:
@@ -105,9 +118,9 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     a, b = path[:-1], path[1:]
     ab = b - a
     L2 = np.maximum((ab ** 2).sum(axis=1), 1e-18)
-    t = np.clip(((p - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
+    t = _clip(((p - a) * ab).sum(axis=1) / L2, 0.0, 1.0)
     q = a + t[:, None] * ab
-    dq = np.linalg.norm(q - p, axis=1)
+    dq = _norms(q - p)
     k = int(np.argmin(dq))
     s_cum = path_arclength(path)
     s0 = s_cum[k] + t[k] * math.sqrt(L2[k])
@@ -135,7 +148,7 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     # right beside the body (the camera never sees them) are no boundary; counting them stopped
     # a robot whose own surroundings were a patchwork of free and unseen cells forever
     # (blocked/unknown_ahead, issue 14).
-    leaving = _boundary_crossings(strict, np.linalg.norm(samples - p, axis=1) <= fr)
+    leaving = _boundary_crossings(strict, _norms(samples - p) <= fr)
     if len(leaving) and leaving[0] <= n_ok:
         last = int(np.searchsorted(s_samples, s_samples[leaving[0]] - config.boundary_stop_margin))
         truncated = truncated or "unknown"
@@ -150,9 +163,9 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     if cand and cand[-1] != free_pt[0]:
         cand.append(free_pt[0])
     for i in cand:
-        seg = segment_samples(p, samples[i], chord_spacing)
-        if ((hazard_distance(view, seg, preferred, squares)[1:] >= need[i]).all()
-                and _known(view, seg, p, fr).all()):
+        # (hazard_distance(view, seg, preferred, squares)[1:] >= need[i]).all(), need < preferred
+        if (segment_clear(view, p, samples[i], chord_spacing, float(need[i]), squares)
+                and _known(view, segment_samples(p, samples[i], chord_spacing), p, fr).all()):
             out.point = samples[i].copy()
             out.final = out.final and i == len(ok) - 1
             break

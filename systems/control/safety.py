@@ -71,10 +71,17 @@ class SafetyStatus:
 def clamp_command(command, limits: Go2Limits) -> tuple[np.ndarray, bool, bool]:
     """(safe command, was clamped, was non-finite). Wrong size or any non-finite entry -> zero."""
     v = np.asarray(command, float).reshape(-1)
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
+    if v.shape != (3,):
         return np.zeros(3), False, True
-    c = limits.clamp(v)
-    return c, bool(np.any(c != v)), False
+    # Plain floats (this runs twice per 50 Hz tick): the same values as limits.clamp(v), whose
+    # np.clip on a finite float is min(max(x, lo), hi).
+    x, y, w = v.tolist()
+    if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(w)):
+        return np.zeros(3), False, True
+    cx = min(max(x, limits.vx_min), limits.vx_max)
+    cy = min(max(y, -limits.vy_max), limits.vy_max)
+    cw = min(max(w, -limits.wz_max), limits.wz_max)
+    return np.array([cx, cy, cw]), (cx != x or cy != y or cw != w), False
 
 
 def watchdog_reason(now: float, last_command_time: float, last_frame_time: float | None,
