@@ -42,10 +42,12 @@ def _set_limits(inp, params: Go2Params, vmax, vmin):
     inp.max_jerk = [lim.jerk_max] * 3
 
 
-def _clip_acc(a: np.ndarray, params: Go2Params) -> np.ndarray:
+def _clip_acc(a: np.ndarray, params: Go2Params) -> list:
+    """Non-finite entries 0, each clipped to its limit; plain floats (min(max(x, lo), hi) is what
+    np.clip gives for floats, signed zeros included)."""
     lim = params.limits
-    amax = np.array([lim.ax_max, lim.ay_max, lim.alpha_max])
-    return np.clip(np.where(np.isfinite(a), a, 0.0), -amax, amax)
+    return [min(max(x if math.isfinite(x) else 0.0, -m), m)
+            for x, m in zip(np.asarray(a, float).reshape(3).tolist(), (lim.ax_max, lim.ay_max, lim.alpha_max))]
 
 
 def brake_command(ref_v: np.ndarray, ref_a: np.ndarray, config: LocalPlannerConfig,
@@ -56,7 +58,7 @@ def brake_command(ref_v: np.ndarray, ref_a: np.ndarray, config: LocalPlannerConf
     inp.control_interface = ruckig.ControlInterface.Velocity
     inp.current_position = [0.0, 0.0, 0.0]
     inp.current_velocity = list(ref_v)
-    inp.current_acceleration = list(_clip_acc(ref_a, params))
+    inp.current_acceleration = _clip_acc(ref_a, params)
     inp.target_velocity = [0.0, 0.0, 0.0]
     inp.target_acceleration = [0.0, 0.0, 0.0]
     _set_limits(inp, params, [lim.vx_max, lim.vy_max, lim.wz_max],
@@ -84,13 +86,13 @@ def track_command(target_B: np.ndarray, yaw_error: float, speed_cap: float, ref_
     lim = params.limits
     e_max = math.radians(config.turn_in_place_angle_deg)
     c = (math.cos(yaw_error) - math.cos(e_max)) / (1.0 - math.cos(e_max))
-    shrink = float(np.clip(c, 0.0, 1.0))
+    shrink = min(max(c, 0.0), 1.0)  # = float(np.clip(c, 0.0, 1.0))
     target = np.asarray(target_B, float) * shrink
     dist = float(np.hypot(*target))
     u = target / dist if dist > 1e-9 else np.array([1.0, 0.0])
     floor = config.velocity_limit_floor
     v = max(min(params.navigation_speed, lim.vx_max, speed_cap), 0.0)
-    vy_lim = float(np.clip(v * abs(u[1]), floor, lim.vy_max))
+    vy_lim = min(max(float(v * abs(u[1])), floor), lim.vy_max)  # = float(np.clip(...))
     # While a larger current |vy| brakes down to vy_lim, vx leaves room for it under the cap.
     vy_room = max(vy_lim, min(abs(float(ref_v[1])), lim.vy_max))
     vx_lim = math.sqrt(max(v * v - vy_room * vy_room, floor * floor))
@@ -98,7 +100,7 @@ def track_command(target_B: np.ndarray, yaw_error: float, speed_cap: float, ref_
     inp = ruckig.InputParameter(3)
     inp.current_position = [0.0, 0.0, 0.0]
     inp.current_velocity = list(ref_v)
-    inp.current_acceleration = list(_clip_acc(ref_a, params))
+    inp.current_acceleration = _clip_acc(ref_a, params)
     inp.target_position = [float(target[0]), float(target[1]), float(yaw_error)]
     inp.target_velocity = [0.0, 0.0, 0.0]
     inp.target_acceleration = [0.0, 0.0, 0.0]
@@ -123,7 +125,16 @@ def rollout_body_twist(pose_xy_yaw, twist: np.ndarray, times: np.ndarray) -> np.
 
 def clamp_command(v: np.ndarray, params: Go2Params) -> np.ndarray:
     """Go2 limits, the navigation speed cap (|v_xy| and vx) and finite entries."""
-    v = params.limits.clamp(np.asarray(v, float))
+    a = np.asarray(v, float)
+    if a.shape == (3,):
+        # Plain floats, the same values as params.limits.clamp(a): a non-finite entry is 0, then
+        # min(max(x, lo), hi) (what np.clip gives for a float, signed zeros included).
+        lim = params.limits
+        x, y, w = (c if math.isfinite(c) else 0.0 for c in a.tolist())
+        v = np.array([min(max(x, lim.vx_min), lim.vx_max), min(max(y, -lim.vy_max), lim.vy_max),
+                      min(max(w, -lim.wz_max), lim.wz_max)])
+    else:
+        v = params.limits.clamp(a)
     cap = params.navigation_speed
     v[0] = min(v[0], cap)
     speed = math.hypot(v[0], v[1])

@@ -101,10 +101,14 @@ def tracking_force(M: np.ndarray, q, v, v_cmd_B, limits: Go2Limits, gain: float,
     wz = float(v[2])
     vx, vy = float(v[0]), float(v[1])
     if time_step > 0:
-        a = rotate_z(float(q[2]) + time_step * wz, cmd) * gain
+        # rotate_z(yaw + h wz, cmd) * gain plus the transport term, on plain floats (the same
+        # IEEE operations as the array expressions; this runs at every plant step).
+        yaw = float(q[2]) + time_step * wz
+        cy, sy = math.cos(yaw), math.sin(yaw)
         c, s = math.cos(time_step * wz) - 1.0, math.sin(time_step * wz)
-        a[0] += (c * vx - s * vy) / time_step
-        a[1] += (s * vx + c * vy) / time_step
+        a = np.array([(cy * cmd[0] - sy * cmd[1]) * gain + (c * vx - s * vy) / time_step,
+                      (sy * cmd[0] + cy * cmd[1]) * gain + (s * vx + c * vy) / time_step,
+                      cmd[2] * gain])
     else:
         a = rotate_z(float(q[2]), cmd) * gain
         a[0] -= wz * vy
