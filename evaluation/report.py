@@ -292,6 +292,35 @@ def resolution_line(paired: dict, suite: str | None = None) -> str:
     return line
 
 
+def _with_condition(label: str, cond: str) -> str:
+    base, _, rest = label.partition("[")
+    parts = [c for c in rest.rstrip("]").split(",") if c and not c.startswith("instruction=")]
+    parts = sorted(parts + ([cond] if cond else []))
+    return f"{base}[{','.join(parts)}]" if parts else base
+
+
+def instruction_paired_table(results: list[dict], suite: str | None = None) -> str:
+    """Each ``[instruction=hinted]`` group paired with its ``[instruction=plain]`` sibling."""
+    results = [r for r in latest_results([r for r in results if isinstance(r, dict)])
+               if suite is None or str(r.get("suite", "")) == suite]
+    labels = {group_label(r) for r in results}
+    rows = []
+    for lab in sorted(labels):
+        if "instruction=hinted" not in lab:
+            continue
+        plain = _with_condition(lab, "instruction=plain")
+        if plain not in labels:
+            continue
+        sub = [dict(r, variant="plain", world_model="none", condition="") if group_label(r) == plain else
+               dict(r, variant="hinted", world_model="none", condition="") for r in results
+               if group_label(r) in (lab, plain)]
+        p = paired_differences(sub, "plain")
+        for v in p.values():
+            v["group"] = f"{lab} vs {plain}"
+            rows.append(v)
+    return paired_table({i: v for i, v in enumerate(rows)}, None, "plain") if rows else ""
+
+
 def paper_table1() -> str:
     rows = [[m, "yes" if tf else "no", _f(sr), _f(spl), _f(dtg, "{:.2f}")] for m, tf, sr, spl, dtg in PAPER_TABLE1]
     return _table(["method (paper Table 1, HM3D)", "training-free", "SR", "SPL", "DTG (m)"], rows)
@@ -390,6 +419,11 @@ def render_report(results: list[dict], summary: dict | None = None, plots: list[
                       "Per-episode differences on the episodes both groups ran; wins / losses and the exact "
                       "McNemar p are the primary columns; an interval that excludes 0 is a difference these "
                       "episodes resolve.", "", pt, "", resolution_line(paired, suite if multi else None), ""]
+        it = instruction_paired_table(results, suite if multi else None)
+        if it:
+            lines += [f"## Instruction conditions, paired (hinted vs plain){title}", "",
+                      "The same episodes and navigator, the instruction rephrased (evaluation/instructions.py): "
+                      "`plain` names the target only, `hinted` adds the landmark nearest the target.", "", it, ""]
         st = sweep_table(summary, suite)
         if st:
             lines += [f"## World-model fidelity sweep (noisy_oracle){title}", "", st, ""]

@@ -236,3 +236,11 @@ def test_oracle_groups_are_upper_bounds():
 
     assert is_upper_bound("full@oracle") and is_upper_bound("occlusion/n1@noisy_oracle[miss_rate=0.3]")
     assert not is_upper_bound("full@layout") and not is_upper_bound("no_imagination") and not is_upper_bound("frontier")
+
+
+def test_hinted_is_paired_with_plain():
+    plain = [_line("no_imagination", e, ok, cond="instruction=plain") for e, ok in enumerate([True, False, False, True])]
+    hinted = [_line("no_imagination", e, ok, cond="instruction=hinted") for e, ok in enumerate([True, True, True, True])]
+    md = render_report(plain + hinted)
+    assert "Instruction conditions, paired" in md
+    assert "no_imagination[instruction=hinted] vs no_imagination[instruction=plain] ⚠ n < 30 | 4 | 2 / 0 | 0.500 | +0.500" in md
