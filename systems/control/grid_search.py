@@ -248,9 +248,25 @@ def box_footprint_ok(view: MapView, poses: np.ndarray, half_length: float, half_
     dx = (x0 + 0.5 * res)[None, :] - poses[:, 0:1]
     dy = (y0 + 0.5 * res)[None, :] - poses[:, 1:2]
     c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-    ex = np.maximum(np.abs(c * dx + s * dy) - half_length, 0.0)
-    ey = np.maximum(np.abs(-s * dx + c * dy) - half_width, 0.0)
-    d = np.sqrt(ex * ex + ey * ey) - res / _SQRT2
+    # In place, the same IEEE operations as
+    #   ex = max(|c dx + s dy| - hl, 0), ey = max(|-s dx + c dy| - hw, 0),
+    #   d = sqrt(ex ex + ey ey) - res / sqrt(2)
+    # ((-s) dx is exactly -(s dx), and a + b = b + a).
+    ex = c * dx
+    ex += s * dy
+    np.abs(ex, out=ex)
+    ex -= half_length
+    np.maximum(ex, 0.0, out=ex)
+    ey = c * dy
+    ey -= s * dx
+    np.abs(ey, out=ey)
+    ey -= half_width
+    np.maximum(ey, 0.0, out=ey)
+    ex *= ex
+    ey *= ey
+    ex += ey
+    d = np.sqrt(ex, out=ex)
+    d -= res / _SQRT2
     clear = d.min(axis=1)
     floor = min(margin, float(clear[0])) - 1e-9
     # ... and no cell is overlapped that was not at the start, none deeper than at the start.

@@ -129,26 +129,29 @@ def select_lookahead(view: MapView, path: np.ndarray, robot_xy, config: LocalPla
     n = max(int(math.ceil((s_end - s0) / spacing)), 1)
     s_samples = np.linspace(s0, s_end, n + 1)
     samples = _point_at(path, s_cum, s_samples)
-    squares = hazard_squares(view, np.vstack([samples, p]), preferred)  # covers the chords too
-    clear0 = float(hazard_distance(view, p[None], preferred, squares)[0])
+    pts = np.vstack([samples, p])
+    squares = hazard_squares(view, pts, preferred)  # covers the chords too
+    d_all = hazard_distance(view, pts, preferred, squares)  # per point: the samples', then the robot's
+    clear0 = float(d_all[-1])
     floor = min(clear_min, clear0) - 1e-9  # hard floor (not deeper than now inside the inflation)
     fr = params.planning_radius + config.footprint_free_margin
-    d_path = hazard_distance(view, samples, preferred, squares)
+    d_path = d_all[:-1]
     clear = d_path >= floor
-    ok = clear & _known(view, samples, p, fr)
+    # The point itself must lie in a FREE cell (the footprint exemption only covers the way
+    # there), short of where the path leaves known free space, so the robot never creeps out.
+    strict = _free(view, samples)
+    under_body = _norms(samples - p) <= fr
+    ok = clear & (strict | under_body)  # _known(view, samples, p, fr)
     truncated = ""
     n_ok = len(ok) if ok.all() else int(np.argmin(ok))
     if n_ok < len(ok):
         truncated = "obstacle" if not clear[n_ok] else "unknown"
-    # The point itself must lie in a FREE cell (the footprint exemption only covers the way
-    # there), short of where the path leaves known free space, so the robot never creeps out.
-    strict = _free(view, samples)
     last = n_ok
     # free -> not free along the path, beyond the footprint exemption: unknown cells under and
     # right beside the body (the camera never sees them) are no boundary; counting them stopped
     # a robot whose own surroundings were a patchwork of free and unseen cells forever
     # (blocked/unknown_ahead, issue 14).
-    leaving = _boundary_crossings(strict, _norms(samples - p) <= fr)
+    leaving = _boundary_crossings(strict, under_body)
     if len(leaving) and leaving[0] <= n_ok:
         last = int(np.searchsorted(s_samples, s_samples[leaving[0]] - config.boundary_stop_margin))
         truncated = truncated or "unknown"
