@@ -564,3 +564,40 @@ def test_goal_behind_a_passage_the_coarse_grid_closes_is_reached_on_the_fine_gri
     assert np.all(hazard_clearance(occ, plan.path) >= R - 1e-9)
     coarse = plan_path(view, [1.0, 2.0], goal, dataclasses.replace(disc, fine_fallback=False), PARAMS)
     assert coarse.detail == "goal_snapped" and math.dist(coarse.goal_xy, goal) > 0.5  # what it fixes
+
+
+def test_bounded_whole_map_try_gives_the_whole_map_path(monkeypatch):
+    """plan_path answers its whole-map try by a search inside a larger ellipse where that provably
+    gives the same path (grid_search._unbounded_search); on random maps whose only way round a wall
+    is a long detour (so the whole-map try is reached) the paths equal a true whole-map search's."""
+    import systems.control.grid_search as gs
+
+    rng = np.random.default_rng(7)
+    used = []
+    orig = gs._unbounded_search
+
+    def counted(*a, **k):
+        out = orig(*a, **k)
+        used.append(out is not None)
+        return out
+    for _ in range(16):
+        cells = np.full((300, 400), FREE, np.uint8)  # 20 m x 15 m
+        cells[:, 199:202] = OCCUPIED  # a wall at x = 10 m between start and goal
+        gap = int(rng.integers(180, 225))  # one gap 4.5-6.9 m off the straight line: beyond the finite bounds
+        cells[gap:gap + 18, 199:202] = FREE
+        for _ in range(int(rng.integers(0, 15))):  # clutter
+            r, c = int(rng.integers(0, 235)), int(rng.integers(0, 395))
+            cells[r:r + 5, c:c + 5] = OCCUPIED
+        occ = make_map(cells)
+        start = [9.0 - rng.random(), 4.0 + rng.random()]
+        goal = [11.0 + rng.random(), 4.0 + rng.random()]
+        with monkeypatch.context() as m:
+            m.setattr(gs, "_unbounded_search", counted)
+            fast = plan_path(make_map_view(occ)[0], start, goal, CONFIG, PARAMS)
+        with monkeypatch.context() as m:
+            m.setattr(gs, "_unbounded_search", lambda *a, **k: None)
+            full = plan_path(make_map_view(occ)[0], start, goal, CONFIG, PARAMS)
+        assert (fast.status, fast.detail) == (full.status, full.detail)
+        if full.status == "ok":
+            assert np.array_equal(fast.path, full.path)
+    assert sum(used) >= 3  # the bounded answer was taken, not only the fallback
