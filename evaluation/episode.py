@@ -351,6 +351,9 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     # Progress monitor (issue 14): goals it blacklisted, recoveries it ran, dwellings it caught.
     out["monitor"] = {"blacklisted": int(status.blacklisted), "recoveries": int(status.recoveries),
                       "dwells": int(status.dwells)}
+    # Unverified target glimpses chased (decisions) and given up.
+    out["glimpses"] = {"decisions": int(getattr(status, "glimpse_decisions", 0)),
+                       "rejected": int(getattr(status, "glimpses_rejected", 0))}
     faults = {}
     for k, v in dict(getattr(stats, "faults", {})).items():
         if v:

@@ -279,3 +279,41 @@ def test_navigator_stops_ping_ponging_between_two_waypoints():
                                      planner=PlannerStatus(status="tracking"))
         chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
     assert chosen == [0, 1] * 4  # without the rule: the loop of calibration occlusion:5004
+
+
+def test_a_glimpse_is_approached_then_looked_at_never_stopped_on_and_given_up_in_time():
+    """A target track seen in one frame only (unverified) is a goal to look at again, for every
+    policy but random: approached from afar, looked at (turn in place) when near, never a STOP;
+    given up after glimpse_give_up_decisions, and then ignored (calibration occlusion 5124, 5187,
+    5198: glimpsed once, never verified, 150 steps exploring elsewhere)."""
+    from systems.control.local_planner import PlannerStatus
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
+    from systems.perception.detections import Detection
+
+    vm = _navigator_inputs()  # robot at (1, 1) in a free 6 x 6 m room
+    pts = np.array([[4.0, 4.0, 0.2], [4.1, 4.0, 0.2], [4.0, 4.1, 0.3]])
+    glimpse = Detection(track_id=1, centroid=pts.mean(0), points=pts, frames_seen=1, last_seen=3.0, verified=False)
+    for policy in ("value_map", "frontier"):
+        params = NavigatorParams(policy=policy, initial_spin_decisions=0)
+        st, goal, spin = navigator_step(NavigatorState(), vm=vm, favm=None, detections=[glimpse], params=params,
+                                        time=0.5, planner=PlannerStatus(status="tracking"))
+        assert not spin and not goal.stop and st.selector.goal_kind in ("target", "approach", "closest")
+        assert np.linalg.norm(goal.xy - [4.0, 4.0]) < 1.0, (policy, goal.xy)  # towards the glimpse
+        assert "glimpsed" in st.last_decision.reason
+    # Near it (within glimpse_look_distance): turn in place to look; never a STOP, however long.
+    near = dataclasses.replace(glimpse, points=pts - [2.5, 2.5, 0.0], centroid=(pts - [2.5, 2.5, 0.0]).mean(0))
+    params = NavigatorParams(initial_spin_decisions=0)
+    st, spins = NavigatorState(), []
+    for k in range(params.glimpse_give_up_decisions + 5):
+        st, goal, spin = navigator_step(st, vm=vm, favm=None, detections=[near], params=params, time=0.5 * k,
+                                        planner=PlannerStatus(status="idle"))
+        assert not goal.stop and not st.stop
+        spins.append(spin)
+    assert all(spins[:params.glimpse_give_up_decisions])
+    assert not any(spins[params.glimpse_give_up_decisions + 1:])  # given up: exploring again
+    assert len(st.rejected_glimpses) == 1 and st.glimpse_decisions_total == params.glimpse_give_up_decisions + 1
+    # Off (or the random floor): the glimpse is ignored.
+    off = NavigatorParams(initial_spin_decisions=0, verify_glimpses=False)
+    st, goal, spin = navigator_step(NavigatorState(), vm=vm, favm=None, detections=[near], params=off, time=0.5,
+                                    planner=PlannerStatus(status="idle"))
+    assert not spin and st.selector.goal_kind == "explore"

@@ -295,6 +295,18 @@ class NavigatorParams:
     # centroids, imagined floor) or "frontiers" (frontier centroids and imagined candidates only,
     # as in VLFM-style value maps; the lattice serves only when none is left).
     explore_candidates: str = "frontiers"
+    # Glimpses (issue 14, calibration occlusion 5100-5199: 3 of 16 failures saw the target in one
+    # frame only, never verified, and explored elsewhere for 150 steps): a target track not yet
+    # verified (systems.perception.detections: seen in < detection_min_frames frames) is a goal to
+    # look at again — approached like a verified target, never a STOP; within
+    # glimpse_look_distance the robot turns in place to look (where the box can turn). Given up
+    # after glimpse_give_up_decisions decisions without a verification; a track whose centroid
+    # lies within glimpse_reject_radius of a given-up glimpse is ignored. Every policy but random.
+    verify_glimpses: bool = True
+    glimpse_look_distance: float = 1.2  # m, nearest glimpse point this close: turn to look
+    glimpse_give_up_decisions: int = 30  # decisions (15 s) chasing one glimpse before it is rejected
+    glimpse_reject_radius: float = 0.75  # m
+    max_rejected_glimpses: int = 16
     # The progress monitor (issue 14): blacklists goals that are not approached and runs a
     # recovery (turn, back off) when the robot is stuck; serves every policy.
     progress: ProgressParams = dataclasses.field(default_factory=ProgressParams)
@@ -323,6 +335,10 @@ class NavigatorState:
     abandoned_goals: tuple = ()  # exploration waypoints given up before they were reached (bounded)
     first_target_sighting_time: float = -1.0  # s of sim time the target was first verified
     progress: ProgressState = dataclasses.field(default_factory=ProgressState)
+    glimpse_xy: tuple | None = None  # centroid (x, y) of the glimpse being chased, if any
+    glimpse_decisions: int = 0  # decisions spent on it so far
+    rejected_glimpses: tuple = ()  # centroids of glimpses given up (bounded)
+    glimpse_decisions_total: int = 0  # decisions spent chasing glimpses (counted in the status)
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state on every update. navigator_step is functional
@@ -352,6 +368,24 @@ class NavigatorStatus:
     blacklisted: int = 0
     recoveries: int = 0
     dwells: int = 0
+    glimpse_decisions: int = 0  # decisions spent chasing an unverified target glimpse
+    glimpses_rejected: int = 0  # glimpses given up without a verification
+
+
+def glimpse_points(detections, rejected=(), reject_radius: float = 0.75) -> np.ndarray | None:
+    """(M, 2) xy of the most recently seen unverified target track whose centroid is not within
+    ``reject_radius`` of a rejected glimpse, or None."""
+    rej = np.asarray(rejected, float).reshape(-1, 2)
+    best = None
+    for d in detections or []:
+        if getattr(d, "verified", False) or not len(d.points):
+            continue
+        c = np.asarray(d.centroid, float)[:2]
+        if not np.all(np.isfinite(c)) or (len(rej) and float(np.min(np.linalg.norm(rej - c, axis=1))) <= reject_radius):
+            continue
+        if best is None or d.last_seen > best.last_seen:
+            best = d
+    return None if best is None else np.asarray(best.points, float)[:, :2]
 
 
 def verified_target_points(detections) -> np.ndarray | None:
@@ -476,10 +510,32 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         m_bar = np.where(excluded, -1.0, m_bar)
         if m_fa is not None:
             m_fa = np.where(excluded, -1.0, m_fa)
+    glimpse = None
+    if targets is None and params.verify_glimpses and params.policy != "random":
+        glimpse = glimpse_points(detections, st.rejected_glimpses, params.glimpse_reject_radius)
+    if glimpse is None:
+        st.glimpse_xy, st.glimpse_decisions = None, 0
+    else:
+        c = glimpse.mean(0)
+        if st.glimpse_xy is None or np.linalg.norm(c - np.asarray(st.glimpse_xy)) > params.glimpse_reject_radius:
+            st.glimpse_xy, st.glimpse_decisions = (float(c[0]), float(c[1])), 0
+        st.glimpse_decisions += 1
+        st.glimpse_decisions_total += 1
+        if st.glimpse_decisions > params.glimpse_give_up_decisions:
+            st.rejected_glimpses = (st.rejected_glimpses + (st.glimpse_xy,))[-params.max_rejected_glimpses:]
+            st.glimpse_xy, st.glimpse_decisions, glimpse = None, 0, None
+        elif float(np.min(np.linalg.norm(glimpse - vm.robot_xy, axis=1))) <= params.glimpse_look_distance and turn_ok:
+            # Close to it: turn in place until the camera sees it again (or the chase is given up).
+            st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
+            st.selector = dataclasses.replace(st.selector, goal_kind="glimpse", goal_xy=None)
+            return st, st.last_goal, True
     target_bl = [e.xy for e in st.progress.blacklist if e.kind in ("target", "closest")]
     sel_state, decision = select_waypoint(st.selector, candidates_xy=cand.xy, m_bar=m_bar, m_fa=m_fa,
                                           robot_xy=vm.robot_xy,
-                                          target_points_xy=None if params.policy == "random" else targets,
+                                          target_points_xy=(None if params.policy == "random" else
+                                                            targets if targets is not None else glimpse),
+                                          stop_allowed=targets is not None,
+                                          evidence="verified" if targets is not None else "glimpsed",
                                           reachable=vm.reachable,
                                           target_reachable=(vm.reachable_passage if params.selector.target_in_passages
                                                             else None),
@@ -584,7 +640,8 @@ class WaypointSelectorSystem(LeafSystem):
             no_candidate_decisions=st.selector.no_candidate_decisions, favm_faults=dict(st.favm_faults),
             pose_faults=st.pose_faults, hold_decisions=st.hold_decisions,
             held_time_s=st.hold_decisions * self._params.decision_period,
-            blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells))
+            blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells,
+            glimpse_decisions=st.glimpse_decisions_total, glimpses_rejected=len(st.rejected_glimpses)))
 
 
 class CommandMux(LeafSystem):

@@ -227,7 +227,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                     target_excluded_xy: np.ndarray | None = None, closest_exhausted: bool = False,
                     is_frontier: np.ndarray | None = None,
                     target_reachable: np.ndarray | None = None,
-                    stop_pending: bool = False) -> tuple[SelectorState, Decision]:
+                    stop_pending: bool = False, stop_allowed: bool = True,
+                    evidence: str = "verified") -> tuple[SelectorState, Decision]:
     """One decision. Pure: returns the new selector state and the decision.
 
     ``excluded``: candidates not to choose (reached or blacklisted exploration goals; their m
@@ -237,7 +238,9 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     walking to the next-closest point); ``is_frontier``: frontier candidates (preferred when
     exploring towards a target); ``target_reachable``: where target and closest-point goals may
     stand (default ``reachable``); ``stop_pending``: the previous decision voted STOP (then the
-    vote is confirmed within ``stop_confirm_distance``)."""
+    vote is confirmed within ``stop_confirm_distance``); ``stop_allowed`` False: the target points
+    are a glimpse not yet verified (go and look again; never STOP on them), ``evidence`` names them
+    in the decision's reason."""
     robot_xy = np.asarray(robot_xy, float)
     st = dataclasses.replace(state, decisions=state.decisions + 1)
     cand = np.asarray(candidates_xy, float).reshape(-1, 2)
@@ -254,7 +257,7 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     if target_points_xy is not None and len(target_points_xy):
         tp = np.asarray(target_points_xy, float).reshape(-1, 2)
         stop_at = max(params.stop_distance, params.stop_confirm_distance) if stop_pending else params.stop_distance
-        if float(np.min(np.linalg.norm(tp - robot_xy, axis=1))) <= stop_at:
+        if stop_allowed and float(np.min(np.linalg.norm(tp - robot_xy, axis=1))) <= stop_at:
             st.stop, st.goal_kind, st.goal_xy = True, "target", robot_xy.copy()
             return st, Decision(goal_xy=robot_xy.copy(), goal_kind="target", stop=True, m_aff=m_aff,
                                 best_index=best, best_index_obs=best_obs, changed_by_favm=changed,
@@ -264,8 +267,8 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
         t_reach = reachable if target_reachable is None else target_reachable
         reach_ok = _mask_without(t_reach, occ, target_excluded_xy, params.approach_exclusion_radius)
         goal = _nearest_in_mask(reach_ok, occ, tp, goal_radius, robot_xy)
-        kind, reason = "target", "verified target"
-        if goal is None:
+        kind, reason = "target", f"{evidence} target"
+        if goal is None and stop_allowed:
             # No reachable observed-free point within the goal radius yet. Standing at the
             # reachable point nearest the target, STOP if the target is within the relaxed distance.
             nearest = _nearest_in_mask(t_reach, occ, tp, params.target_approach_radius, robot_xy)
@@ -283,10 +286,10 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                                  params.approach_exclusion_radius)
             if len(pts):
                 goal, kind = pts[0], "approach"
-                reason = "verified target (approach point on another side, through unknown space)"
+                reason = f"{evidence} target (approach point on another side, through unknown space)"
         if goal is None and not closest_exhausted:
             goal = _nearest_in_mask(reach_ok, occ, tp, params.target_approach_radius, robot_xy)
-            kind, reason = "closest", "verified target (closest reachable point: none within the goal radius yet)"
+            kind, reason = "closest", f"{evidence} target (closest reachable point: none within the goal radius yet)"
         if goal is not None:
             st.goal_kind, st.goal_xy = kind, goal
             return st, Decision(goal_xy=goal, goal_kind=kind, stop=False, m_aff=m_aff, best_index=best,
@@ -303,7 +306,7 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                 st.goal_kind, st.goal_xy = "explore", cand[j].copy()
                 return st, Decision(goal_xy=st.goal_xy, goal_kind="explore", stop=False, m_aff=m_aff, best_index=j,
                                     best_index_obs=best_obs, changed_by_favm=changed,
-                                    reason="verified target unreachable so far: explore towards it")
+                                    reason=f"{evidence} target unreachable so far: explore towards it")
 
     # 2) Exploration: argmax m_aff with hysteresis.
     if best < 0:
