@@ -438,15 +438,23 @@ class _Window:
         y = self.view.origin[1] + (self.r0 + (np.asarray(i) + 0.5) * f) * res
         return np.stack([x, y], axis=-1)
 
-    def fine_code(self, pts):
-        """Codes of the fine cells under ``pts``; outside the window counts as inflated."""
+    def _fine_cells(self, pts):
+        """(fine map cells (N, 2) as (col, row), window rows, window cols, inside-the-window mask)."""
         ij = np.floor((pts - self.view.origin) / self.view.resolution).astype(np.int64)
         rr, cc = ij[:, 1] - self.r0, ij[:, 0] - self.c0
         h, w = self.code.shape
-        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        return ij, rr, cc, (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+
+    def _codes(self, rr, cc, ok):
+        h, w = self.code.shape
+        return np.where(ok, self.code[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 1)
+
+    def fine_code(self, pts):
+        """Codes of the fine cells under ``pts``; outside the window counts as inflated."""
+        _, rr, cc, ok = self._fine_cells(pts)
         if ok.all():
             return self.code[rr, cc]
-        return np.where(ok, self.code[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 1)
+        return self._codes(rr, cc, ok)
 
 
 @dataclasses.dataclass
@@ -640,17 +648,14 @@ class _SubWindow(_Window):
         self.full_shape = full_shape
 
     def fine_code(self, pts):
-        ij = np.floor((pts - self.view.origin) / self.view.resolution).astype(np.int64)
-        rr, cc = ij[:, 1] - self.r0, ij[:, 0] - self.c0
-        h, w = self.code.shape
-        ok = (rr >= 0) & (rr < h) & (cc >= 0) & (cc < w)
+        ij, rr, cc, ok = self._fine_cells(pts)
         if ok.all():
             return self.code[rr, cc]
         Hf, Wf = self.full_shape
         inside_full = (ij[:, 1] >= 0) & (ij[:, 1] < Hf) & (ij[:, 0] >= 0) & (ij[:, 0] < Wf)
         if (inside_full & ~ok).any():
             raise _OutsideWindow
-        return np.where(ok, self.code[np.clip(rr, 0, h - 1), np.clip(cc, 0, w - 1)], 1)
+        return self._codes(rr, cc, ok)
 
 
 def _whole_map_nodes(view: MapView, f: int, radius: float) -> int:
