@@ -17,7 +17,7 @@ another generator version for ``--resume`` is an error (the scenes differ).
 
 Suites (:data:`SUITES`): ``objectnav`` (the apartment family; ``apartment`` is an alias),
 ``occlusion``, ``unknown_risk``, ``homes`` (issue 15: hint-free multi-room homes, "find a <target>",
-500 steps): :data:`DEFAULT_EPISODES` seeds each (0-49), or the seeds given.
+500 steps): :data:`DEFAULT_EPISODES` seeds each (0-49; homes 0-99), or the seeds given.
 A folder of scenario YAML files is a suite named after the folder (one episode per file, sorted
 by name). ``hm3d:EPISODES.json.gz`` lists the episodes of a habitat-lab ObjectNav-v1 episode file
 (fields as ``scenes/hm3d.py`` reads them); HM3D is licensed and not shipped, so a missing file is
@@ -40,7 +40,8 @@ DEFAULT_EPISODES = 50
 # Named procedural suites -> generator family.
 SUITES = {"objectnav": "apartment", "apartment": "apartment", "occlusion": "occlusion",
           "unknown_risk": "unknown_risk", "homes": "homes"}
-DEFAULT_SEEDS = {name: tuple(range(DEFAULT_EPISODES)) for name in SUITES}
+# homes (issue 15): 100 seeds by default, the size of the study it was made for.
+DEFAULT_SEEDS = {name: tuple(range(100 if name == "homes" else DEFAULT_EPISODES)) for name in SUITES}
 HM3D_PREFIX = "hm3d:"
 SCENARIO_SUFFIXES = (".yaml", ".yml")
 

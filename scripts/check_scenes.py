@@ -41,7 +41,8 @@ MIN_DOOR_CLEAR = 1.0  # m
 VISIBLE_MAX = 0.01  # fraction of surface samples
 HAZARD_PATH_MAX = 1.5  # m
 GEODESIC_RANGE = (2.0, 6.0)  # m, occlusion families
-HOMES_GEODESIC_RANGE = (3.0, 15.0)  # m, homes
+HOMES_GEODESIC_RANGE = (10.0, 25.0)  # m, homes whose target is hidden from the start camera
+HOMES_GEODESIC_RANGE_IN_VIEW = (3.0, 25.0)  # m, homes whose target is in view of it
 HOMES_AREA = (50.0, 120.0)  # m², homes
 IN_VIEW_MIN = 0.02  # homes: a target not hidden (> VISIBLE_MAX) is clearly in view
 SAMPLES = 4000
@@ -486,8 +487,7 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
         fail("footprint_path", fp["why"])
     rc = None
     if family != "apartment":
-        lo_g, hi_g = HOMES_GEODESIC_RANGE if family == "homes" else GEODESIC_RANGE
-        if not lo_g <= geo <= hi_g:
+        if family != "homes" and not GEODESIC_RANGE[0] <= geo <= GEODESIC_RANGE[1]:
             fail("target_distance", f"geodesic {geo:.2f} m")
         rc = SceneRaycaster(scenario_mesh(sc))
         X_WC = camera_pose(sc)
@@ -508,6 +508,9 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
         if family == "homes":  # hidden (by anything) in most episodes, clearly in view in the others
             if VISIBLE_MAX < worst < IN_VIEW_MIN:
                 fail("target_hidden", f"{100 * worst:.2f} % of the target visible: neither hidden nor in view")
+            lo_g, hi_g = HOMES_GEODESIC_RANGE if worst <= VISIBLE_MAX else HOMES_GEODESIC_RANGE_IN_VIEW
+            if not lo_g <= geo <= hi_g:
+                fail("target_distance", f"geodesic {geo:.2f} m ({'hidden' if worst <= VISIBLE_MAX else 'in view'})")
         elif worst > VISIBLE_MAX:
             fail("target_hidden", f"{100 * worst:.2f} % of the target visible")
         if exposed <= 0.0 and family != "homes":

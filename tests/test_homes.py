@@ -40,19 +40,9 @@ def scene(seed):
 
 @functools.lru_cache(maxsize=None)
 def independent(seed):
-    """check_scenes.check_scene on a homes scene, with the homes room count and distance range
-    (the script's tables do not name homes yet). Its ``target_hidden`` check is the occlusion
-    families' rule (hidden behind furniture in every scene) and does not apply here."""
-    chk = check_scenes()
-    saved = dict(chk.ROOM_COUNT), chk.GEODESIC_RANGE
-    chk.ROOM_COUNT.setdefault("homes", homes.ROOMS)
-    chk.GEODESIC_RANGE = homes.GEODESIC_RANGE
-    try:
-        return chk.check_scene("homes", seed, scene(seed))
-    finally:
-        chk.ROOM_COUNT.clear()
-        chk.ROOM_COUNT.update(saved[0])
-        chk.GEODESIC_RANGE = saved[1]
+    """check_scenes.check_scene on a homes scene (the script knows the homes room count, area and
+    the two distance ranges: hidden targets 10-25 m, targets in view 3-25 m)."""
+    return check_scenes().check_scene("homes", seed, scene(seed))
 
 
 def room_of(sc, xy):
@@ -62,7 +52,7 @@ def room_of(sc, xy):
 def test_registered_after_the_existing_families_and_as_a_suite():
     assert FAMILIES[:3] == ("apartment", "occlusion", "unknown_risk") and FAMILIES[3] == "homes"
     assert GENERATOR_VERSION == 2  # a new family alters no existing scene
-    assert SUITES["homes"] == "homes" and DEFAULT_SEEDS["homes"] == tuple(range(50))
+    assert SUITES["homes"] == "homes" and DEFAULT_SEEDS["homes"] == tuple(range(100))
     m = build_manifest("homes", [0, 1])
     assert [e.episode_id for e in m.episodes] == ["homes_0000", "homes_0001"]
     assert all(e.max_steps == 500 and e.scenario.startswith("homes:") for e in m.episodes)
@@ -92,7 +82,10 @@ def test_rooms_area_start_and_budget(seed):
     assert 0.0 <= sc.start.yaw_deg < 360.0
     assert sc.max_steps == 500
     gt = ground_truth(sc)
-    assert 3.0 <= gt.geodesic_to_success(sc.start.xy) <= 15.0
+    hidden = independent(seed)[1]["target_visible"] <= 0.01
+    lo, hi = homes.GEODESIC_RANGE if hidden else homes.GEODESIC_RANGE_IN_VIEW
+    assert (lo, hi) == ((10.0, 25.0) if hidden else (3.0, 25.0))
+    assert lo <= gt.geodesic_to_success(sc.start.xy) <= hi
 
 
 @pytest.mark.parametrize("seed", SEEDS)

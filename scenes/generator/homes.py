@@ -33,19 +33,24 @@ ROOMS = (3, 6)  # rooms per home, inclusive
 AREA = (50.0, 120.0)  # m², the whole floor (rooms tile it)
 ROOM_AREA = (12.0, 24.0)  # m², range of the mean room area drawn for a home
 SIDE = (5.0, 14.0)  # m, outer sides
-OPEN_OCCLUDERS = (1, 3)  # free-standing occluders tried per room (besides the wall furniture), inclusive
+OPEN_OCCLUDERS = (2, 4)  # free-standing occluders tried per room (besides the wall furniture), inclusive
 OPEN_TRIES = 60  # placement tries per free-standing occluder
 OCCLUDER_WALL_CLEARANCE = 0.8  # m from the walls: the robot (2 x 0.383 m) passes behind
 OCCLUDER_SPACING = 0.8  # m from every other footprint, for the same reason
 # Probability that a small target (cat, backpack, trash can, chair, plant, tv) stands in one of the
 # occlusion family's occluder set-ups (behind a free-standing sofa, in a divider's nook, ...) that
 # no doorway of its room sees; if SETUP_TRIES set-ups all fail, it is placed by the recipe.
-BEHIND_P = 0.5
+BEHIND_P = 0.9
 SETUP_TRIES = 8  # set-ups drawn per home to find one hidden from the doors
 DOOR_VIEW_DEPTH = 0.3  # m: the door viewpoint is a robot this far inside the room, facing in
-HIDDEN_P = 0.75  # probability that the target is hidden from the start camera
+HIDDEN_P = 0.9  # probability that the target is hidden from the start camera
 VISIBLE_MIN_FRACTION = 0.05  # "in view": at least this fraction of the target's surface samples seen
-GEODESIC_RANGE = (3.0, 15.0)  # m, start to the success region
+# m, start to the success region, for a target hidden from the start camera: long enough that the
+# search, not the walk, decides the episode (calibration, BUILD_NOTES "The homes family").
+GEODESIC_RANGE = (10.0, 25.0)
+# m, the same for a target in view of the start camera: a target seen 10 m away through two
+# doorways is rare (uniform yaw), so in-view episodes keep the short range.
+GEODESIC_RANGE_IN_VIEW = (3.0, 25.0)
 MAX_STEPS = 500
 # m beyond ROBOT_RADIUS at which the start must also reach the success region: a gap the 5 cm
 # ground-truth grid passes at 2 x 0.383 m may have a free band narrower than the 2 cm lattice of the
@@ -132,7 +137,7 @@ def _choose_start(rng, gt: GroundTruth, wide: GroundTruth, furn: Furniture, layo
     """A start on the footprint grid (and on ``wide``, the grid at ROBOT_RADIUS + PATH_MARGIN,
     connected to the success region there too), GEODESIC_RANGE from the success region, yaw
     uniform in [0, 360), with the target hidden from (``want_hidden``) or in view of the start camera."""
-    lo, hi = GEODESIC_RANGE
+    lo, hi = GEODESIC_RANGE if want_hidden else GEODESIC_RANGE_IN_VIEW
     d = gt.dist_to_success
     ok = gt.grid.navigable & wide.grid.navigable & np.isfinite(wide.dist_to_success)
     cells = np.flatnonzero((ok & (d >= lo + 0.05) & (d <= hi - 0.05)).ravel())
