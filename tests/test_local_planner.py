@@ -3,6 +3,7 @@
 import heapq
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ from models.go2.params import load_go2_params
 from systems.control.grid_search import clearance_margins, make_map_view, plan_path
 from systems.control.local_planner import PlannerMemory, local_planner_update
 from systems.control.local_planner_system import AddLocalPlanner, LocalPlanner
-from systems.control.planner_config import LocalPlannerConfig, NavigationGoal
+from systems.control.planner_config import LocalPlannerConfig, NavigationGoal, passage_radius
 from systems.control.tracking import motion_is_safe
 from systems.types import FREE, NEGATIVE, OCCUPIED, UNKNOWN, OccupancyMap
 
@@ -564,6 +565,26 @@ def test_goal_behind_a_passage_the_coarse_grid_closes_is_reached_on_the_fine_gri
     assert np.all(hazard_clearance(occ, plan.path) >= R - 1e-9)
     coarse = plan_path(view, [1.0, 2.0], goal, dataclasses.replace(disc, fine_fallback=False), PARAMS)
     assert coarse.detail == "goal_snapped" and math.dist(coarse.goal_xy, goal) > 0.5  # what it fixes
+
+
+def test_start_in_a_passage_pocket_the_coarse_grid_closes_finds_its_way_out():
+    # The mapper's occupancy recorded at the end of evaluation episode occlusion_0135 (v9): the
+    # robot started between a cabinet and a turned chair, on cells where only the box moving
+    # lengthwise fits; the coarse grid closes every way out of that pocket, and the way out on
+    # the fine grid crosses ~0.6 m of passage cells (passage_cost 10 / m), so it costs more than
+    # the first fine ellipse allows. Before fine_fallback_detour_factors the robot found no path
+    # to anything for 300 steps and never moved (failure class never_moved).
+    data = np.load(Path(__file__).parent / "data" / "pocket_start_map.npz")
+    occ = OccupancyMap(cells=data["cells"], origin=tuple(float(v) for v in data["origin"]),
+                       resolution=float(data["resolution"]))
+    view, _ = make_map_view(occ)
+    start = [3.074, 5.921]
+    for goal in ([2.225, 3.325], [1.375, 4.275], [2.975, 4.625]):
+        plan = plan_path(view, start, goal, CONFIG, PARAMS)
+        assert plan.status == "ok" and math.dist(plan.goal_xy, goal) <= CONFIG.goal_tolerance, (goal, plan.detail)
+        assert np.all(hazard_clearance(occ, plan.path[1:]) >= passage_radius(CONFIG, PARAMS) - 1e-9)
+        before = plan_path(view, start, goal, dataclasses.replace(CONFIG, fine_fallback_detour_factors=[]), PARAMS)
+        assert before.status == "unreachable"  # what it fixes
 
 
 def test_bounded_whole_map_try_gives_the_whole_map_path(monkeypatch):

@@ -778,6 +778,7 @@ def plan_path(view: MapView, start_xy, goal_xy, config: LocalPlannerConfig,
     tries = [(f, L) for L in bounds]
     if f > 1 and config.fine_fallback:
         tries.append((1, bounds[0]))
+        tries += [(1, k * D + slack) for k in config.fine_fallback_detour_factors if k * D + slack > bounds[0]]
     snapped = None  # a coarse path that ends short of the goal (goal snapped)
     preferred = params.planning_radius + config.path_clearance_margin
     for f, L in tries:

@@ -49,6 +49,13 @@ class LocalPlannerConfig:
     # If the downsampled search finds no path, search again at the map resolution (inside the
     # first, smallest ellipse only).
     fine_fallback: bool = True
+    # Further detour factors (x the straight distance, + the same slack as search_detour_factors)
+    # of the fine fallback's ellipses, tried in turn when the fine search inside the first one
+    # fails too. A pocket of passage cells that the coarse grid closes is left through passage
+    # cells at passage_cost per metre, so its way out may cost several times the straight
+    # distance (issue 14: a robot that started in such a pocket, beside a cabinet and a turned
+    # chair, found no path for 300 steps and never moved). Only failed searches pay for them.
+    fine_fallback_detour_factors: list[float] = dataclasses.field(default_factory=lambda: [2.0, 5.0])
     # m, added to Go2Params.planning_radius (the footprint's circumscribed radius, 0.383 m: the
     # box may turn in place wherever that disc fits) for the planner's inflation; it covers the
     # grid discretisation so that the look-ahead test and the hard safety filter (exact disc of
