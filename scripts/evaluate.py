@@ -39,6 +39,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
+from evaluation.cli import ArgumentParser, UsageError, fail  # noqa: E402
 from evaluation.runner import (EXECUTORS, EpisodeSpec, ExecutorError, import_ray, read_results,  # noqa: E402
                                run_specs)
 from evaluation.suites import (HM3D_PREFIX, SUITES, SuiteError, manifest_for_seeds, parse_seeds,  # noqa: E402
@@ -47,10 +48,6 @@ from evaluation.suites import (HM3D_PREFIX, SUITES, SuiteError, manifest_for_see
 FAMILY_ALIASES = dict(SUITES)  # kept for callers of the old module
 DEFAULT_SWEEP = "miss_rate=0,0.3,0.6;hallucination_rate=0,0.5,1"
 SWEEP_WORLD_MODEL = "noisy_oracle"
-
-
-class UsageError(ValueError):
-    """Bad command-line input: reported as one line and exit code 2."""
 
 
 def parse_sweep(text: str) -> list[tuple]:
@@ -88,10 +85,22 @@ def _split(text: str) -> list[str]:
     return [v.strip() for v in str(text).split(",") if v.strip()]
 
 
-def build_specs(args, episodes=None) -> list[EpisodeSpec]:
-    """The (episode, variant, world model, condition) specs of a run, episode-major so that an
-    interrupted run has every variant at about the same count."""
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """The checked --variants / --world-model / --latency / --sweep / --instruction of a run."""
+
+    variants: list
+    world_models: list
+    latencies: list
+    grid: list
+    modes: list
+
+
+def check_run_options(args) -> RunOptions:
+    """Checks the options that say what runs (no suite or episode needed); UsageError names the
+    first bad value. evaluate.py calls it before it writes anything into --out."""
     from evaluation.episode import IMAGINATION_VARIANTS, VARIANTS, WORLD_MODELS, parse_latency
+    from evaluation.instructions import INSTRUCTION_MODES
 
     variants = _split(args.variants)
     if not variants:
@@ -118,6 +127,20 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
     imag = [v for v in variants if v in IMAGINATION_VARIANTS]
     if grid and not imag:
         raise UsageError(f"--sweep needs an imagination variant in --variants ({', '.join(IMAGINATION_VARIANTS)})")
+    modes = _split(getattr(args, "instruction", "manifest")) or ["manifest"]
+    bad = [m for m in modes if m not in INSTRUCTION_MODES]
+    if bad:
+        raise UsageError(f"--instruction: unknown mode(s) {', '.join(bad)}; known: {', '.join(INSTRUCTION_MODES)}")
+    return RunOptions(variants, wms, latencies, grid, list(dict.fromkeys(modes)))
+
+
+def build_specs(args, episodes=None) -> list[EpisodeSpec]:
+    """The (episode, variant, world model, condition) specs of a run, episode-major so that an
+    interrupted run has every variant at about the same count."""
+    from evaluation.episode import IMAGINATION_VARIANTS
+
+    opts = check_run_options(args)
+    variants, wms, latencies, grid = opts.variants, opts.world_models, opts.latencies, opts.grid
     if episodes is None:
         episodes = _episodes_from_seeds(args)
 
@@ -130,15 +153,9 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
             runs += [(v, wm, (), lat) for wm in wms]
             runs += [(v, SWEEP_WORLD_MODEL, point, lat) for point in grid]
     runs = list(dict.fromkeys(runs))
-    from evaluation.instructions import INSTRUCTION_MODES
-
-    modes = _split(getattr(args, "instruction", "manifest")) or ["manifest"]
-    bad = [m for m in modes if m not in INSTRUCTION_MODES]
-    if bad:
-        raise UsageError(f"--instruction: unknown mode(s) {', '.join(bad)}; known: {', '.join(INSTRUCTION_MODES)}")
     suite = getattr(args, "suite_name", None) or args.suite
     specs = []
-    for ep, (v, wm, point, lat), mode in itertools.product(episodes, runs, list(dict.fromkeys(modes))):
+    for ep, (v, wm, point, lat), mode in itertools.product(episodes, runs, opts.modes):
         specs.append(EpisodeSpec(
             suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
             max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
@@ -240,7 +257,7 @@ def _f3(x) -> str:
 # --------------------------------------------------------------------------------------------
 
 def make_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--suite", default=None, help=f"{', '.join(SUITES)}, a folder of scenario files, or "
                     f"{HM3D_PREFIX}EPISODES.json.gz (not needed with --manifest)")
     ap.add_argument("--seeds", default=None, help="seed list of a named suite, e.g. 0-49 (default: the suite's 50)")
@@ -292,6 +309,7 @@ def make_parser() -> argparse.ArgumentParser:
 
 
 def _check_args(args) -> None:
+    """Every check of the command line that needs no manifest: run before anything is written."""
     if args.suite is None and args.manifest is None:
         raise UsageError("--suite or --manifest is required")
     for name in ("workers", "episodes"):
@@ -306,6 +324,11 @@ def _check_args(args) -> None:
         raise UsageError("--max-steps must be >= 1")
     if args.retry_errors and not args.resume:
         raise UsageError("--retry-errors needs --resume")
+    if args.hm3d_scenes and not Path(args.hm3d_scenes).is_dir():
+        raise UsageError(f"--hm3d-scenes {args.hm3d_scenes}: not a folder")
+    check_run_options(args)
+    if args.executor == "ray":
+        import_ray()  # fail before any work, with the install hint
 
 
 def run(args) -> int:
@@ -324,12 +347,8 @@ def run(args) -> int:
     if args.episodes is not None:
         episodes = select_episodes(type(manifest)(suite=manifest.suite, source=manifest.source,
                                                   episodes=tuple(episodes)), args.episodes)
-    if args.hm3d_scenes and not Path(args.hm3d_scenes).is_dir():
-        raise UsageError(f"--hm3d-scenes {args.hm3d_scenes}: not a folder")
     args.suite_name = args.suite if args.suite in SUITES else manifest.suite
     specs = build_specs(args, episodes)
-    if args.executor == "ray":
-        import_ray()  # fail before any work, with the install hint
     keys = {s.key for s in specs}
     prior = [r for r in read_results(out / "results.jsonl") if r.get("key") in keys] if args.resume else []
     done = {r.get("key") for r in prior if not (args.retry_errors and r.get("outcome") == "error")}
@@ -367,8 +386,7 @@ def main(argv=None) -> int:
     try:
         return run(args)
     except (UsageError, SuiteError, ExecutorError) as e:
-        print(f"evaluate.py: error: {e}", file=sys.stderr)
-        return 2
+        return fail("evaluate.py", e)
 
 
 if __name__ == "__main__":

@@ -17,6 +17,14 @@ same). One step is 0.5 s of simulated time; the episode ends on STOP, on a hazar
 ``max_steps``. The result (evaluation.metrics.episode_metrics plus run information) is printed
 as one line and optionally written as JSON. No exception escapes: a failure becomes outcome
 "error" with a message.
+
+Exit status: 0 the episode ran; 1 it ended in outcome "error" (e.g. a malformed scenario file:
+"scenario rejected: ..."); 2 a bad command line (an unknown option value, a missing scenario or
+HM3D episode file, an unknown scenario family, a malformed FAMILY:SEED or --resolution; checked
+before anything is built). With status 2 the problem is one line on stderr (``simulate.py:
+error: ...``, evaluation/cli.py), the error result line is still printed on stdout and written to
+``--out`` (the contract above), and nothing else is written (no --record / --trace /
+--trace-png / --record-data).
 """
 
 from __future__ import annotations
@@ -32,8 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.meshcat_viz import MakeLocalMeshcat
+from evaluation.cli import UsageError, check_file, check_known, fail, one_line
 from evaluation.episode import VARIANTS, WORLD_MODELS, EpisodeConfig, run_episode, summary_line
 from evaluation.runner import json_safe
+from scenes.hm3d import Hm3dError
 from scenes.scenario import Scenario, ScenarioError, load_scenario
 
 STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
@@ -45,6 +55,30 @@ STEP_S = 0.5  # one decision step of simulated time (DESIGN.md section 6)
 def world_scenario(scene) -> Scenario:
     """The Scenario of what resolve_scenario returned (an Hm3dEpisode carries one)."""
     return scene if isinstance(scene, Scenario) else scene.scenario
+
+
+def check_scenario_spec(spec: str, hm3d_scenes: str = "") -> None:
+    """Raises UsageError unless ``spec`` names something that exists: a scenario file, a known
+    FAMILY with an integer seed >= 0, or an existing hm3d: episode file (and --hm3d-scenes folder).
+    Only names are checked here; a malformed file is rejected later, when it is read."""
+    if spec.startswith("hm3d:"):
+        file, _, index = spec[len("hm3d:"):].partition("#")
+        if index and not index.isdigit():
+            raise UsageError(f"--scenario {spec!r}: expected hm3d:FILE or hm3d:FILE#INDEX")
+        check_file(file, "--scenario HM3D episode file")
+        if hm3d_scenes and not Path(hm3d_scenes).is_dir():
+            raise UsageError(f"--hm3d-scenes {hm3d_scenes}: no such folder")
+        return
+    path = Path(spec)
+    if path.suffix in (".yaml", ".yml") or path.exists() or ":" not in spec:
+        check_file(path, "--scenario file")
+        return
+    family, _, seed = spec.partition(":")
+    from scenes.generator import FAMILIES  # noqa: PLC0415
+
+    check_known("scenario family", family, FAMILIES)
+    if not seed.isdigit():
+        raise UsageError(f"--scenario {spec!r}: expected FILE or FAMILY:SEED with an integer seed >= 0")
 
 
 def resolve_scenario(spec: str, hm3d_scenes: str = ""):
@@ -65,11 +99,8 @@ def resolve_scenario(spec: str, hm3d_scenes: str = ""):
         seed_value = int(seed)
     except ValueError:
         raise ValueError(f"--scenario {spec!r}: expected FILE or FAMILY:SEED with an integer seed") from None
-    try:
-        from scenes.generator import generate  # noqa: PLC0415 (optional, written in parallel)
-    except ImportError as e:
-        raise RuntimeError(f"--scenario {spec!r} needs scenes.generator.generate, which is not "
-                           f"available ({e}); pass a scenario file instead") from None
+    from scenes.generator import generate  # noqa: PLC0415
+
     return generate(family, seed_value)
 
 
@@ -77,9 +108,9 @@ def parse_resolution(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise ValueError(f"--resolution {text!r}: expected WxH, e.g. 320x240") from None
+        raise UsageError(f"--resolution {text!r}: expected WxH, e.g. 320x240") from None
     if w <= 0 or h <= 0 or w > 4096 or h > 4096:
-        raise ValueError(f"--resolution {text!r}: width and height must be in 1..4096")
+        raise UsageError(f"--resolution {text!r}: width and height must be in 1..4096")
     return w, h
 
 
@@ -95,7 +126,27 @@ class _ArgumentParser(argparse.ArgumentParser):
     """Reports a bad command line as an exception (it becomes an "error" result)."""
 
     def error(self, message):
-        raise ValueError(f"command line: {message}")
+        raise UsageError(f"command line: {message}")
+
+
+def check_args(args) -> tuple[int, int]:
+    """The command line's checks that need no scenario (UsageError); returns the resolution."""
+    resolution = parse_resolution(args.resolution)
+    if args.max_steps is not None and args.max_steps <= 0:
+        raise UsageError(f"--max-steps must be > 0 (got {args.max_steps})")
+    check_scenario_spec(args.scenario, args.hm3d_scenes)
+    return resolution
+
+
+def _usage_error(argv, name: str, variant: str, message: str, wall_time_s: float) -> int:
+    """A bad command line: one line on stderr, the error result line on stdout and in --out, exit 2."""
+    fail("simulate.py", message)
+    result = error_result(name, variant, one_line(message), wall_time_s)
+    print(summary_line(result), flush=True)
+    raw = sys.argv[1:] if argv is None else list(argv)
+    if "--out" in raw[:-1]:
+        _write_result(raw[raw.index("--out") + 1], result)
+    return 2
 
 
 def _write_result(path: str, result: dict) -> bool:
@@ -157,20 +208,15 @@ def main(argv=None) -> int:
     wall0 = time.perf_counter()
     try:
         args = ap.parse_args(argv)
-    except ValueError as e:
-        ap.print_usage(sys.stderr)
-        result = error_result("", "", str(e), time.perf_counter() - wall0)
-        print(summary_line(result), flush=True)
-        raw = sys.argv[1:] if argv is None else list(argv)
-        if "--out" in raw[:-1]:
-            _write_result(raw[raw.index("--out") + 1], result)
-        return 2
+    except UsageError as e:
+        return _usage_error(argv, "", "", str(e), time.perf_counter() - wall0)
+    try:
+        resolution = check_args(args)
+    except UsageError as e:
+        return _usage_error(argv, args.scenario, args.variant, str(e), time.perf_counter() - wall0)
 
     name = args.scenario
     try:
-        resolution = parse_resolution(args.resolution)
-        if args.max_steps is not None and args.max_steps <= 0:
-            raise ValueError(f"--max-steps must be > 0 (got {args.max_steps})")
         scenario = resolve_scenario(args.scenario, args.hm3d_scenes)
         name = world_scenario(scenario).name
         meshcat = None
@@ -187,7 +233,7 @@ def main(argv=None) -> int:
             cfg = dataclasses.replace(cfg, record_data=args.record_data,
                                       record_metadata=_recording_metadata(args, world_scenario(scenario), cfg))
         result = run_episode(scenario, cfg, meshcat=meshcat, record=args.record, realtime_rate=args.realtime)
-    except ScenarioError as e:
+    except (ScenarioError, Hm3dError) as e:
         result = error_result(name, args.variant, f"scenario rejected: {e}", time.perf_counter() - wall0)
     except KeyboardInterrupt:
         result = error_result(name, args.variant, "interrupted", time.perf_counter() - wall0)
