@@ -64,3 +64,21 @@ def check_dir(path, what: str = "folder") -> Path:
     if not p.is_dir():
         raise UsageError(f"{what} {p}: " + ("a file, not a folder" if p.exists() else "no such folder"))
     return p
+
+
+def load_scenario_arg(path, option: str = "--scenario"):
+    """The Scenario of a scenario-file argument; UsageError if the file is missing or rejected."""
+    from scenes.scenario import ScenarioError, load_scenario  # noqa: PLC0415 (keeps this module light)
+
+    check_file(path, f"{option} file")
+    try:
+        return load_scenario(path)
+    except ScenarioError as e:
+        raise UsageError(f"{option}: scenario rejected: {e}") from None
+
+
+def check_world_model(name: str, option: str = "--world-model") -> str:
+    """``name`` if the world-model registry knows it (systems/imagination/world_models/registry.py)."""
+    from systems.imagination.world_models.registry import WORLD_MODEL_NAMES  # noqa: PLC0415
+
+    return check_known(f"world model ({option})", name, WORLD_MODEL_NAMES)

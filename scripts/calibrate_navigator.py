@@ -14,7 +14,6 @@ Seeds must lie in the calibration range (scenes/seeds.py, 5000-5999): tuning on 
 refused. Prints SR per config and paired wins / losses against the first config.
 """
 
-import argparse
 import collections
 import dataclasses
 import json
@@ -25,15 +24,19 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-def _run(job):
-    fam, seed, name, overrides, steps, trace_dir = job
-    import torch  # noqa: PLC0415 - worker process
+OVERRIDE_PREFIXES = ("vm.", "nav.", "sel.", "prog.", "plan.", "_variant")
 
-    torch.set_num_threads(1)
-    from evaluation.episode import EpisodeConfig, navigator_config_for_variant, run_episode  # noqa: PLC0415
-    from scenes.generator import generate  # noqa: PLC0415
+
+def navigator_config_of(overrides: dict):
+    """(variant, NavigatorConfig) of one --configs entry; ValueError / TypeError name a bad variant
+    or field."""
+    from evaluation.episode import navigator_config_for_variant  # noqa: PLC0415
 
     overrides = dict(overrides)
+    bad = [k for k in overrides if not k.startswith(OVERRIDE_PREFIXES)]
+    if bad:
+        raise ValueError(f"unknown override(s) {', '.join(map(repr, bad))}: expected vm.NAME, nav.NAME, sel.NAME, "
+                         "prog.NAME, plan.NAME or _variant")
     variant = overrides.pop("_variant", "no_imagination")
     nav = navigator_config_for_variant(variant)
     vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
@@ -42,11 +45,50 @@ def _run(job):
     npar = dataclasses.replace(nav.navigator, progress=prog, selector=sel,
                                **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
     plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
+    return variant, dataclasses.replace(nav, value_map=vm, navigator=npar, planner=plan)
+
+
+def check_args(family: str, seeds_text: str, configs_text: str) -> tuple[list[int], dict]:
+    """(seeds, configs) of the command line, every config built once; UsageError names a bad
+    family, seed list, seed range, JSON, variant or override."""
+    from evaluation.cli import UsageError, check_known  # noqa: PLC0415
+    from evaluation.suites import SuiteError, parse_seeds  # noqa: PLC0415
+    from scenes.generator import FAMILIES  # noqa: PLC0415
+    from scenes.seeds import SeedRangeError, check_seeds  # noqa: PLC0415
+
+    check_known("scenario family (--family)", family, FAMILIES)
+    try:
+        seeds = parse_seeds(seeds_text)
+        check_seeds(seeds, "calibration")
+    except (SuiteError, SeedRangeError) as e:
+        raise UsageError(f"--seeds: {e}") from None
+    try:
+        configs = json.loads(configs_text)
+    except json.JSONDecodeError as e:
+        raise UsageError(f"--configs: not JSON ({e})") from None
+    if not isinstance(configs, dict) or not configs or not all(isinstance(v, dict) for v in configs.values()):
+        raise UsageError("--configs: expected a non-empty JSON object {name: {override: value}}")
+    for name, overrides in configs.items():
+        try:
+            navigator_config_of(overrides)
+        except (ValueError, TypeError) as e:
+            raise UsageError(f"--configs {name!r}: {e}") from None
+    return seeds, configs
+
+
+def _run(job):
+    fam, seed, name, overrides, steps, trace_dir = job
+    import torch  # noqa: PLC0415 - worker process
+
+    torch.set_num_threads(1)
+    from evaluation.episode import EpisodeConfig, run_episode  # noqa: PLC0415
+    from scenes.generator import generate  # noqa: PLC0415
+
+    variant, nav = navigator_config_of(overrides)
     from evaluation.failures import classify  # noqa: PLC0415
     from evaluation.trace import write_atomic  # noqa: PLC0415
 
-    r = run_episode(generate(fam, seed), EpisodeConfig(variant=variant, navigator=dataclasses.replace(
-        nav, value_map=vm, navigator=npar, planner=plan), max_steps=steps, trace=True))
+    r = run_episode(generate(fam, seed), EpisodeConfig(variant=variant, navigator=nav, max_steps=steps, trace=True))
     trace = r.pop("trace", None)
     line = dict(name=name, seed=seed, outcome=r["outcome"], steps=r["steps"], spl=r["spl"],
                 seen=r["first_target_sighting_step"], message=r.get("message", ""),
@@ -83,9 +125,9 @@ def summarise(lines: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    from scenes.seeds import check_seeds  # noqa: PLC0415
+    from evaluation.cli import ArgumentParser, UsageError, fail  # noqa: PLC0415
 
-    ap = argparse.ArgumentParser(prog="calibrate_navigator.py", description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="calibrate_navigator.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", default="occlusion")
     ap.add_argument("--seeds", required=True, help="A-B (inclusive) or a comma list of seeds and ranges, calibration range")
     ap.add_argument("--max-steps", type=int, default=300)
@@ -95,18 +137,10 @@ def main(argv=None) -> int:
     ap.add_argument("--traces", type=Path, default=None,
                     help="folder for each episode's trace (npz; figures: evaluation.inspect.inspect_figure)")
     a = ap.parse_args(argv)
-    try:
-        seeds = []
-        for part in a.seeds.split(","):
-            lo, _, hi = part.partition("-")
-            seeds += range(int(lo), int(hi or lo) + 1)
-        check_seeds(seeds, "calibration")
-        configs = json.loads(a.configs)
-        if not isinstance(configs, dict) or not configs:
-            raise ValueError("--configs: expected a non-empty JSON object")
-    except Exception as e:  # noqa: BLE001 - one line for the user
-        print(f"calibrate_navigator.py: error: {e}", file=sys.stderr)
-        return 2
+    try:  # every argument before the first line of --out (evaluation/cli.py: one line, exit 2)
+        seeds, configs = check_args(a.family, a.seeds, a.configs)
+    except UsageError as e:
+        return fail("calibrate_navigator.py", e)
     done = []
     if a.out.exists():
         done = [json.loads(line) for line in a.out.read_text().splitlines() if line.strip()]

@@ -16,7 +16,6 @@ the footprint) and timings; exits 1 on any failure.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import math
 import sys
@@ -25,6 +24,8 @@ import time
 import numpy as np
 from scipy import ndimage
 
+from evaluation.cli import ArgumentParser, UsageError, check_known, fail
+from evaluation.suites import SuiteError, parse_seeds
 from scenes.ground_truth import GroundTruth
 from scenes import categories
 from scenes.generator import FAMILIES, generate
@@ -540,25 +541,26 @@ def check_scene(family: str, seed: int, sc: Scenario) -> tuple[list[str], dict]:
     return fails, info
 
 
-def _parse_seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out += list(range(int(a), int(b) + 1))
-        else:
-            out.append(int(part))
-    return out
+def check_args(families_text: str, seeds_text: str) -> tuple[list[str], list[int]]:
+    """(families, seeds) of the command line; UsageError / SuiteError name a bad value."""
+    families = [f.strip() for f in families_text.split(",") if f.strip()]
+    if not families:
+        raise UsageError("--families: none given")
+    for fam in families:
+        check_known("scenario family", fam, FAMILIES)
+    return families, parse_seeds(seeds_text)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="check_scenes.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--families", default=",".join(FAMILIES))
-    ap.add_argument("--seeds", default="0-49")
+    ap.add_argument("--seeds", default="0-49", help="e.g. 0-49 or 0,3,7-9")
     ap.add_argument("-v", "--verbose", action="store_true", help="one line per scene")
     args = ap.parse_args(argv)
-    families = args.families.split(",")
-    seeds = _parse_seeds(args.seeds)
+    try:
+        families, seeds = check_args(args.families, args.seeds)
+    except (UsageError, SuiteError) as e:
+        return fail("check_scenes.py", e)
     total_fail = 0
     rows = []
     for fam in families:

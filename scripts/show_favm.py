@@ -40,7 +40,6 @@ S_max / E_max / R_max are the maxima of the *raw* (un-normalised) sums S̃^(v), 
 the candidates: the normalised terms are 0 or 1 at their maximum by construction.
 """
 
-import argparse
 import json
 import math
 import sys
@@ -50,6 +49,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+
+from evaluation.cli import ArgumentParser, UsageError, check_world_model, fail, load_scenario_arg  # noqa: E402
+
+PROG = "show_favm.py"
 
 NO_SIGNAL = {"S": "no target cues: S̃ = 0 everywhere", "E": "no new imagined free space: Ẽ = 0",
              "R": "no imagined hazards: R̃ = 0"}
@@ -543,9 +546,9 @@ def make_title(d: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", required=True, help="scenario YAML file")
-    ap.add_argument("--world-model", default="oracle", help="layout | oracle | noisy_oracle")
+    ap.add_argument("--world-model", default="oracle", help="layout | oracle | noisy_oracle (| none | remote)")
     ap.add_argument("--out", required=True, help="output PNG")
     ap.add_argument("--json", default=None, help="optional JSON summary")
     ap.add_argument("--beta", type=float, default=0.5, help="β of m_aff = β m̄ + (1 − β) m_FA (paper: 0.5)")
@@ -558,7 +561,12 @@ def main(argv=None) -> int:
     ap.add_argument("--width", type=int, default=None, help="render width (default: go2.yaml camera)")
     args = ap.parse_args(argv)
     if not 0.0 <= args.beta <= 1.0:
-        ap.error("--beta must be in [0, 1]")
+        ap.error(f"--beta must be in [0, 1] (got {args.beta})")
+    try:  # the arguments, before any work (evaluation/cli.py: one line, exit 2)
+        check_world_model(args.world_model)
+        load_scenario_arg(args.scenario)
+    except UsageError as e:
+        return fail(PROG, e)
 
     d = build_decision(args.scenario, args.world_model, beta=args.beta, look_around=args.look_around,
                        look_frames=args.look_frames, seed=args.seed, width=args.width,

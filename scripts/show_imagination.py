@@ -21,7 +21,6 @@ back-projected (stride 2, 5 cm voxels).
 (pose yaw = heading of the optical axis, pitch > 0 looks down; scale is null if none was found.)
 """
 
-import argparse
 import json
 import sys
 from pathlib import Path
@@ -30,6 +29,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+
+from evaluation.cli import ArgumentParser, UsageError, check_world_model, fail, load_scenario_arg  # noqa: E402
+
+PROG = "show_imagination.py"
 
 
 def occupancy_from_nav_grid(nav):
@@ -46,17 +49,21 @@ def occupancy_from_nav_grid(nav):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--scenario", required=True, help="scenario YAML file")
-    ap.add_argument("--world-model", default="oracle", help="layout | oracle | noisy_oracle | none")
+    ap.add_argument("--world-model", default="oracle", help="layout | oracle | noisy_oracle | none | remote")
     ap.add_argument("--out", required=True, help="output PNG")
     ap.add_argument("--json", default=None, help="optional JSON summary")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--width", type=int, default=None, help="render width (default: go2.yaml camera)")
     args = ap.parse_args(argv)
+    try:  # the arguments, before any work (evaluation/cli.py: one line, exit 2)
+        check_world_model(args.world_model)
+        sc = load_scenario_arg(args.scenario)
+    except UsageError as e:
+        return fail(PROG, e)
 
     from scenes.grid import build_nav_grid
-    from scenes.scenario import load_scenario
     from models.go2.params import load_go2_params
     from systems.imagination.config import ImaginationConfig
     from systems.imagination.pipeline import imagine_futures
@@ -65,7 +72,6 @@ def main(argv=None) -> int:
     from systems.imagination.occluder_sampler import SamplerParams, sample_trajectories
     from systems.imagination.world_models.registry import make_world_model
 
-    sc = load_scenario(args.scenario)
     cam = load_go2_params().camera
     width = cam.width if args.width is None else args.width
     height = int(round(cam.height * width / cam.width))
