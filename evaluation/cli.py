@@ -66,6 +66,17 @@ def check_dir(path, what: str = "folder") -> Path:
     return p
 
 
+def parse_resolution(text: str, option: str = "--resolution") -> tuple[int, int]:
+    """"320x240" -> (320, 240); UsageError unless both are integers in 1..4096."""
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise UsageError(f"{option} {text!r}: expected WxH, e.g. 320x240") from None
+    if w <= 0 or h <= 0 or w > 4096 or h > 4096:
+        raise UsageError(f"{option} {text!r}: width and height must be in 1..4096")
+    return w, h
+
+
 def load_scenario_arg(path, option: str = "--scenario"):
     """The Scenario of a scenario-file argument; UsageError if the file is missing or rejected."""
     from scenes.scenario import ScenarioError, load_scenario  # noqa: PLC0415 (keeps this module light)

@@ -26,6 +26,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import numpy as np  # noqa: E402
 
+from evaluation.cli import ArgumentParser, fail  # noqa: E402
+
 
 LAST_CPU = {}  # name -> CPU-time median of the last timeit call (robust on a loaded machine)
 
@@ -238,17 +240,20 @@ def resolve_benches(entries) -> list:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="bench.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--only", default="", help="comma-separated substrings of function names to run")
     ap.add_argument("--json", default="", help="also write the rows to this JSON file")
     args = ap.parse_args(argv)
     only = [s for s in args.only.split(",") if s]
     selected = [(m, f) for m, f in STAGES if not only or any(s in f or s in m for s in only)]
+    unmatched = [s for s in only if not any(s in f or s in m for m, f in STAGES)]
+    if unmatched:  # before any bench runs or --json is written (evaluation/cli.py: one line, exit 2)
+        return fail("bench.py", f"--only: {', '.join(map(repr, unmatched))} match(es) no benchmark "
+                    f"(known: {', '.join(f for _, f in STAGES)})")
     try:
         benches = resolve_benches(selected)
     except BenchRegistryError as e:
-        print(f"bench.py: {e}", file=sys.stderr)
-        return 2
+        return fail("bench.py", e)
     rows = []
     for (mod_name, fn_name), fn in zip(selected, benches):
         t0 = time.perf_counter()

@@ -6,7 +6,6 @@ restarting it recovers. Prints one JSON line (also the per-cycle overhead median
     python scripts/check_go2_link.py [--domain 41] [--scenario scenes/builtin/cat_behind_sofa.yaml]
 """
 
-import argparse
 import json
 import statistics
 import subprocess
@@ -18,6 +17,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "scripts"))
 
+from evaluation.cli import ArgumentParser, UsageError, fail, load_scenario_arg  # noqa: E402
 from run_hardware_episode import wait_for  # noqa: E402
 
 
@@ -29,10 +29,14 @@ def start_emulator(scenario: str, domain: int) -> subprocess.Popen:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser()
+    ap = ArgumentParser(prog="check_go2_link.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--domain", type=int, default=41)
     ap.add_argument("--scenario", default=str(ROOT / "scenes/builtin/cat_behind_sofa.yaml"))
     args = ap.parse_args(argv)
+    try:  # before DDS or the emulator (evaluation/cli.py: one line, exit 2)
+        load_scenario_arg(args.scenario)
+    except UsageError as e:
+        return fail("check_go2_link.py", e)
     import numpy as np
 
     from models.go2.params import load_go2_params

@@ -6,21 +6,21 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
+from evaluation.cli import ArgumentParser
 from scenes.generator import FAMILIES, GenerationError, generate
 from scenes.scenario import save_scenario
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="generate_scene.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--family", required=True, choices=FAMILIES)
     ap.add_argument("--seed", required=True, type=int)
     ap.add_argument("--out", required=True, help="scenario YAML file to write")
     args = ap.parse_args(argv)
     if args.seed < 0:
-        ap.error("--seed must be >= 0")
+        ap.error(f"--seed must be >= 0 (got {args.seed})")
     try:
         sc = generate(args.family, args.seed)
     except GenerationError as e:

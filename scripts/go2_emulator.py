@@ -33,7 +33,6 @@ same episode. Read it with :func:`read_gt_log`.
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -46,6 +45,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
+
+from evaluation.cli import ArgumentParser, UsageError, fail, load_scenario_arg, parse_resolution  # noqa: E402
 
 
 class SportEmulatorState:
@@ -148,7 +149,7 @@ def make_sport_server(state: SportEmulatorState):
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="go2_emulator.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", required=True)
     ap.add_argument("--domain", type=int, default=0, help="DDS domain id (the Go2 uses 0)")
     ap.add_argument("--interface", default="lo", help="network interface (default: loopback)")
@@ -162,17 +163,19 @@ def main(argv=None) -> int:
     ap.add_argument("--gt-period", type=float, default=0.1, help="ground-truth sample period (sim s)")
     ap.add_argument("--resume-from", default="", help="start at the last pose of this --gt-out file")
     args = ap.parse_args(argv)
+    try:  # before DDS or the station (evaluation/cli.py: one line, exit 2)
+        scenario = load_scenario_arg(args.scenario)
+        w, h = parse_resolution(args.resolution)
+    except UsageError as e:
+        return fail("go2_emulator.py", e)
 
     from pydrake.systems.analysis import Simulator
 
     from diagrams.station import MakeNavigationStation, SetInitialPose, SetStartPose, StationConfig
-    from scenes.scenario import load_scenario
     from systems.robot.go2_sdk import SPORT_STATE_TOPIC, init_dds, planar_X, world_to_state
     from systems.robot.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
     from systems.perception.rgbd_sensor import SensorConfig
 
-    w, h = (int(v) for v in args.resolution.lower().split("x"))
-    scenario = load_scenario(args.scenario)
     station = MakeNavigationStation(scenario, config=StationConfig(sensor=SensorConfig(width=w, height=h)))
     context = station.CreateDefaultContext()
     SetStartPose(station, context, scenario)

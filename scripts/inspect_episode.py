@@ -20,6 +20,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from evaluation.cli import ArgumentParser, fail as _cli_fail  # noqa: E402
 from evaluation.inspect import (InspectError, failure_class_of, figure_file_name, find_results,  # noqa: E402
                                 inspect_figure, load_result_trace, load_results, scenario_of_result)
 
@@ -27,8 +28,7 @@ PROG = "inspect_episode.py"
 
 
 def _fail(message: str) -> int:
-    print(f"{PROG}: error: {message}", file=sys.stderr)
-    return 2
+    return _cli_fail(PROG, message)
 
 
 def _one(results_dir: Path, results: list[dict], key: str, out: Path) -> int:
@@ -78,7 +78,7 @@ def _all_failures(results_dir: Path, results: list[dict], key: str | None, outdi
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("results_dir", help="an output folder of scripts/evaluate.py (results.jsonl, manifest.json, "
                     "traces/)")
     ap.add_argument("key", nargs="?", help="result key or a unique substring of it (with --all-failures: a filter)")

@@ -8,7 +8,6 @@ ground-truth grid rebuilt at that radius, and how many of each variant's failure
 Exit 2 on a missing folder / manifest / results.
 """
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -16,11 +15,15 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from evaluation.cli import ArgumentParser, fail  # noqa: E402
 from evaluation.feasibility import DEFAULT_RADII, feasibility, feasibility_table  # noqa: E402
 
 
+PROG = "planner_feasibility.py"
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="planner_feasibility.py", description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     ap.add_argument("results_dir", type=Path)
     ap.add_argument("--radii", default=",".join(f"{r:g}" for r in DEFAULT_RADII))
     ap.add_argument("--json", type=Path, default=None)
@@ -28,16 +31,13 @@ def main(argv=None) -> int:
     try:
         radii = tuple(float(x) for x in a.radii.split(",") if x.strip())
     except ValueError:
-        print(f"planner_feasibility.py: error: --radii {a.radii!r}: expected numbers", file=sys.stderr)
-        return 2
+        return fail(PROG, f"--radii {a.radii!r}: expected numbers")
     if not (a.results_dir / "manifest.json").is_file():
-        print(f"planner_feasibility.py: error: no manifest.json in {a.results_dir}", file=sys.stderr)
-        return 2
+        return fail(PROG, f"no manifest.json in {a.results_dir}")
     try:
         rows = feasibility(a.results_dir, radii)
     except Exception as e:  # noqa: BLE001 - one line for the user
-        print(f"planner_feasibility.py: error: {type(e).__name__}: {e}", file=sys.stderr)
-        return 2
+        return fail(PROG, f"{type(e).__name__}: {e}")
     print(feasibility_table(rows), end="")
     if a.json is not None:
         a.json.write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1))

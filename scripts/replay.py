@@ -17,7 +17,6 @@ Prints one JSON line (matched samples, max |command difference|, first divergenc
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -27,6 +26,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
+
+from evaluation.cli import ArgumentParser, UsageError, check_known, fail  # noqa: E402
 
 TOL = 1e-9
 
@@ -100,8 +101,23 @@ def replay(path, *, variant: str | None = None, world_model: str | None = None, 
                 recorded_end_t=t_end, wall_time_s=time.perf_counter() - wall0)
 
 
+def check_args(args) -> None:
+    """The explicit --variant / --world-model / --latency (UsageError), before the recording is read."""
+    from evaluation.episode import NAVIGATOR_VARIANTS, WORLD_MODELS, parse_latency
+
+    if args.variant is not None:
+        check_known("variant (--variant)", args.variant, NAVIGATOR_VARIANTS)
+    if args.world_model is not None:
+        check_known("world model (--world-model)", args.world_model, WORLD_MODELS)
+    if args.latency is not None:
+        try:
+            parse_latency(args.latency)
+        except ValueError as e:
+            raise UsageError(f"--latency: {e}") from None
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="replay.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("recording")
     ap.add_argument("--variant", default=None, help="default: the recording's")
     ap.add_argument("--world-model", default=None)
@@ -113,11 +129,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from systems.robot.recording import RecordingError
     try:
+        check_args(args)
         r = replay(args.recording, variant=args.variant, world_model=args.world_model, latency=args.latency,
                    seed=args.seed, until=args.until, allow_incomplete=args.allow_incomplete)
-    except RecordingError as e:
-        print(f"replay: {e}", file=sys.stderr)
-        return 2
+    except (UsageError, RecordingError) as e:
+        return fail("replay.py", e)
     print(json.dumps(r), flush=True)
     if args.out:
         Path(args.out).write_text(json.dumps(r, indent=2) + "\n")

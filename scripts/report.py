@@ -13,11 +13,12 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from evaluation.cli import ArgumentParser, fail  # noqa: E402
 from evaluation.report import write_report  # noqa: E402
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(prog="report.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dir", help="an output folder of scripts/evaluate.py (holds results.jsonl)")
     ap.add_argument("--no-plots", action="store_true")
     args = ap.parse_args(argv)
@@ -25,8 +26,7 @@ def main(argv=None) -> int:
     try:
         paths = write_report(out, plots=not args.no_plots)
     except FileNotFoundError as e:
-        print(f"report.py: error: {e}", file=sys.stderr)
-        return 2
+        return fail("report.py", e)
     print((out / "report.md").read_text())
     print("wrote " + ", ".join(str(p) for p in paths), file=sys.stderr)
     return 0

@@ -28,7 +28,6 @@ the first Move after it.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
@@ -47,6 +46,7 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import numpy as np  # noqa: E402
 
+from evaluation.cli import ArgumentParser, UsageError, fail, load_scenario_arg, parse_resolution  # noqa: E402
 from evaluation.runner import json_safe  # noqa: E402
 
 STEP_S = 0.5  # one decision step
@@ -317,7 +317,7 @@ def compare_lines(hw: dict, sim: dict) -> str:
 
 def main(argv=None) -> int:
     from evaluation.episode import NAVIGATOR_VARIANTS, WORLD_MODELS
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = ArgumentParser(prog="run_hardware_episode.py", description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
     ap.add_argument("--variant", default="no_imagination", choices=list(NAVIGATOR_VARIANTS))
     ap.add_argument("--world-model", default="layout", choices=list(WORLD_MODELS))
@@ -335,7 +335,17 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="", metavar="RESULT.json")
     args = ap.parse_args(argv)
     if args.max_steps <= 0:
-        ap.error("--max-steps must be > 0")
+        ap.error(f"--max-steps must be > 0 (got {args.max_steps})")
+    try:  # before the emulator starts (evaluation/cli.py: one line, exit 2)
+        load_scenario_arg(args.scenario)
+        parse_resolution(args.resolution)
+        from evaluation.episode import parse_latency
+        try:
+            parse_latency(args.latency)
+        except ValueError as e:
+            raise UsageError(f"--latency: {e}") from None
+    except UsageError as e:
+        return fail("run_hardware_episode.py", e)
 
     from evaluation.episode import summary_line
     result = {"hardware": run_hardware_episode(args)}
@@ -346,7 +356,7 @@ def main(argv=None) -> int:
     if args.compare_sim:
         from evaluation.episode import EpisodeConfig, run_episode
         from scenes.scenario import load_scenario
-        w, h = (int(v) for v in args.resolution.lower().split("x"))
+        w, h = parse_resolution(args.resolution)
         sim = run_episode(load_scenario(args.scenario), EpisodeConfig(
             variant=args.variant, max_steps=args.max_steps, seed=args.seed, world_model=args.world_model,
             latency=args.latency, width=w, height=h))

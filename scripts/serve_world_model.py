@@ -22,6 +22,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from evaluation.cli import ArgumentParser, UsageError, check_file, fail, load_scenario_arg  # noqa: E402
+
+PROG = "serve_world_model.py"
+
 
 def _is_loopback(host: str) -> bool:
     if host == "localhost":
@@ -36,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     from systems.imagination.world_models.remote import ServiceConfig
 
     d = ServiceConfig()
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(prog=PROG, description=__doc__.splitlines()[0])
     ap.add_argument("--backend", default="layout", choices=("layout", "oracle", "noisy_oracle", "none"),
                     help="local backend to serve (oracle / noisy_oracle are simulation-only upper bounds)")
     ap.add_argument("--scenario", help="scenario YAML (required by --backend oracle / noisy_oracle)")
@@ -62,31 +66,30 @@ def main(argv=None) -> int:
     from systems.imagination.world_models.remote import ServiceConfig, create_app, read_token_file
 
     if args.backend in ("oracle", "noisy_oracle") and not args.scenario:
-        print(f"--backend {args.backend} needs --scenario FILE (it renders the true scene)", file=sys.stderr)
-        return 2
+        return fail(PROG, f"--backend {args.backend} needs --scenario FILE (it renders the true scene)")
+    try:  # the files the arguments name, before anything is built (evaluation/cli.py: one line, exit 2)
+        if args.scenario:
+            load_scenario_arg(args.scenario)
+        config = check_file(args.config, "--config file").read_text() if args.config else None
+    except UsageError as e:
+        return fail(PROG, e)
     token = None
     if args.token_file:
         try:
             token = read_token_file(args.token_file)
         except ValueError as e:
-            print(e, file=sys.stderr)
-            return 2
+            return fail(PROG, e)
         mode = os.stat(args.token_file).st_mode
         if mode & (stat.S_IRGRP | stat.S_IROTH):
             print(f"warning: token file {args.token_file} is readable by group/others (chmod 600)",
                   file=sys.stderr)
     if not _is_loopback(args.host) and token is None and not args.insecure_no_token:
-        print(f"refusing to bind {args.host} without --token-file (use an SSH tunnel to 127.0.0.1, "
-              "or pass --insecure-no-token)", file=sys.stderr)
-        return 2
-    config = None
-    if args.config:
-        config = Path(args.config).read_text()
+        return fail(PROG, f"refusing to bind {args.host} without --token-file (use an SSH tunnel to 127.0.0.1, "
+                    "or pass --insecure-no-token)")
     try:
         backend = make_world_model(args.backend, config, scenario=args.scenario)
     except (ValueError, OSError) as e:
-        print(f"cannot build backend {args.backend!r}: {e}", file=sys.stderr)
-        return 2
+        return fail(PROG, f"cannot build backend {args.backend!r}: {e}")
     cfg = ServiceConfig(max_request_bytes=int(args.max_request_mb * 2**20), max_cameras=args.max_cameras,
                         max_concurrency=args.max_concurrency, max_queue=args.max_queue,
                         backend_timeout_s=args.backend_timeout, queue_timeout_s=args.queue_timeout,

@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.meshcat_viz import MakeLocalMeshcat
-from evaluation.cli import UsageError, check_file, check_known, fail, one_line
+from evaluation.cli import UsageError, check_file, check_known, fail, one_line, parse_resolution
 from evaluation.episode import VARIANTS, WORLD_MODELS, EpisodeConfig, run_episode, summary_line
 from evaluation.runner import json_safe
 from scenes.hm3d import Hm3dError
@@ -102,16 +102,6 @@ def resolve_scenario(spec: str, hm3d_scenes: str = ""):
     from scenes.generator import generate  # noqa: PLC0415
 
     return generate(family, seed_value)
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise UsageError(f"--resolution {text!r}: expected WxH, e.g. 320x240") from None
-    if w <= 0 or h <= 0 or w > 4096 or h > 4096:
-        raise UsageError(f"--resolution {text!r}: width and height must be in 1..4096")
-    return w, h
 
 
 def error_result(scenario_name: str, variant: str, message: str, wall_time_s: float) -> dict:
