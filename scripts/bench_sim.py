@@ -25,7 +25,6 @@ Nothing here asserts a speed; scripts/bench.py reports the numbers.
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
@@ -224,6 +223,10 @@ def _format(row: dict) -> str:
 
 
 if __name__ == "__main__":
-    repeats = int(sys.argv[1]) if len(sys.argv) > 1 else 3
+    from evaluation.cli import ArgumentParser
+
+    ap = ArgumentParser(prog="bench_sim.py", description="the simulation micro-benchmarks (module docstring)")
+    ap.add_argument("repeats", nargs="?", type=int, default=3, help="repeats per benchmark (default 3)")
+    repeats = ap.parse_args().repeats
     for r in bench_simulation(repeats=repeats):
         print(_format(r), flush=True)

@@ -22,7 +22,8 @@ Writes DIR/runs.jsonl (one line per invocation: time, arguments, code commit and
 checkout was modified), DIR/results.jsonl (one line per finished episode; --resume skips what is there),
 DIR/summary.json, DIR/summary.md, DIR/report.md and DIR/plots/ (evaluation/report.py;
 regenerate with scripts/report.py DIR). Exit code 2 for bad arguments (unknown suite, variant,
-world model, malformed manifest, Ray missing).
+world model, malformed seed list or manifest, Ray missing): one line on stderr, and the options
+that need no manifest are checked before anything is written into DIR (evaluation/cli.py).
 """
 
 import argparse
