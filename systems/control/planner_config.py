@@ -47,7 +47,7 @@ class LocalPlannerConfig:
     # than about 2 * (radius + margin) + 1.5 fine cells can be missed at 0.1 m.
     planning_resolution: float = 0.1
     # If the downsampled search finds no path, search again at the map resolution (inside the
-    # first, smallest ellipse only).
+    # first, smallest ellipse, then those of fine_fallback_detour_factors).
     fine_fallback: bool = True
     # Further detour factors (x the straight distance, + the same slack as search_detour_factors)
     # of the fine fallback's ellipses, tried in turn when the fine search inside the first one
