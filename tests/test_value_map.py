@@ -92,12 +92,12 @@ def test_thin_history():
     assert len(thin_history(h, 0.25)) == 2
 
 
-def _decide(state, cand, m_bar, m_fa=None, robot=(0, 0), targets=None, occ=None):
+def _decide(state, cand, m_bar, m_fa=None, robot=(0, 0), targets=None, occ=None, params=None, excluded=None):
     occ = occ or _room(free_box=(-2, -2, 8, 8))
     reach = traversable_mask(occ, 0.3)
     return select_waypoint(state, candidates_xy=cand, m_bar=np.asarray(m_bar, float), m_fa=m_fa,
                            robot_xy=np.asarray(robot, float), target_points_xy=targets, reachable=reach,
-                           occ=occ, params=SelectorParams())
+                           occ=occ, params=params or SelectorParams(), excluded=excluded)
 
 
 def test_selector_argmax_hysteresis_and_change_rate():
@@ -116,6 +116,25 @@ def test_selector_argmax_hysteresis_and_change_rate():
     assert np.allclose(fuse_affordance(np.array([0.0, 1.0]), np.array([1.0, 0.0]), 0.5), [0.5, 0.5])
     with pytest.raises(ValueError):
         fuse_affordance(np.array([0.0, 1.0]), np.array([np.nan, 0.0]), 0.5)
+
+
+def test_commitment_keeps_a_moved_frontier_until_it_is_reached_or_excluded():
+    params = SelectorParams(explore_commit_radius=1.0)
+    cand = np.array([[3.0, 0.0], [0.0, 3.0]])
+    st, d = _decide(SelectorState(), cand, [1.0, 0.5], params=params)
+    assert np.allclose(d.goal_xy, [3, 0]) and d.reason == "argmax"
+    # The other candidate is far better and the frontier's centroid moved 0.8 m as it was seen:
+    # hysteresis alone would switch (match_radius 0.5 m); commitment follows the moved frontier.
+    cand = np.array([[3.8, 0.0], [0.0, 3.0]])
+    assert np.allclose(_decide(st, cand, [0.0, 1.0])[1].goal_xy, [0, 3])
+    st2, d = _decide(st, cand, [0.0, 1.0], params=params)
+    assert np.allclose(d.goal_xy, [3.8, 0]) and d.reason == "committed"
+    # Excluded (reached, blacklisted or no longer revealing): the values decide again.
+    st3, d = _decide(st2, cand, [0.0, 1.0], params=params, excluded=np.array([True, False]))
+    assert np.allclose(d.goal_xy, [0, 3]) and d.reason == "argmax"
+    # Reached: the values decide again.
+    _, d = _decide(st2, cand, [0.0, 1.0], params=params, robot=(3.5, 0.0))
+    assert np.allclose(d.goal_xy, [0, 3])
 
 
 def test_stop_only_on_verified_observed_target():

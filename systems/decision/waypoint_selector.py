@@ -26,6 +26,13 @@ from systems.types import NEGATIVE, OCCUPIED, OccupancyMap
 class SelectorParams:
     beta: float = 0.5  # β: observation/future balance (paper Table 4)
     hysteresis: float = 0.10  # keep the current waypoint unless another beats it by this margin
+    # m: commitment (issue 14, calibration occlusion 5100-5199). An exploration waypoint not yet
+    # reached is kept, whatever the values say, while a choosable candidate (not excluded: not
+    # reached, not blacklisted, still revealing) lies this close to it: the same frontier, its
+    # centroid moved as it was seen. The min-max normalised values move by 0.1-0.15 between two
+    # decisions from the robot's own motion (travel discount, heading prior), which beat the
+    # hysteresis and sent the robot 4-6 m away from a frontier 1 m ahead. None: hysteresis only.
+    explore_commit_radius: float | None = None
     reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
     # m, STOP when the base is this close (horizontal) to observed target points. Those lie on the
     # target's surface, i.e. inside its footprint, so this is within success_distance (1.0 m of
@@ -316,22 +323,32 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                             m_aff=m_aff, best_index=-1, best_index_obs=-1, changed_by_favm=False,
                             reason="no candidates")
     choice = best
+    reason = "argmax"
     if st.goal_kind == "explore" and st.goal_xy is not None:
         if np.linalg.norm(st.goal_xy - robot_xy) > params.reach_radius:
             d = np.linalg.norm(cand - st.goal_xy, axis=1)
             j = int(np.argmin(d))
-            if d[j] <= params.match_radius and m_aff[j] >= m_aff[best] - params.hysteresis:
+            if params.explore_commit_radius is not None:
+                ok = d <= params.explore_commit_radius
+                if excluded is not None:
+                    ok &= ~np.asarray(excluded, bool)
+                if ok.any():
+                    choice = int(np.flatnonzero(ok)[np.argmin(d[ok])])
+                    reason = "committed"
+            elif d[j] <= params.match_radius and m_aff[j] >= m_aff[best] - params.hysteresis:
                 choice = j
     # Never choose a waypoint already reached when something else exists.
     if np.linalg.norm(cand[choice] - robot_xy) <= params.reach_radius and len(cand) > 1:
         far = np.linalg.norm(cand - robot_xy, axis=1) > params.reach_radius
         if far.any():
             masked = np.where(far, m_aff, -np.inf)
-            choice = int(np.argmax(masked))
+            choice, reason = int(np.argmax(masked)), "argmax"
+    if reason == "argmax" and choice != best:
+        reason = "hysteresis"
     st.goal_kind, st.goal_xy = "explore", cand[choice].copy()
     return st, Decision(goal_xy=st.goal_xy, goal_kind="explore", stop=False, m_aff=m_aff, best_index=best,
                         best_index_obs=best_obs, changed_by_favm=changed,
-                        reason="hysteresis" if choice != best else "argmax")
+                        reason=reason)
 
 
 def waypoint_change_rate(state: SelectorState) -> float:
