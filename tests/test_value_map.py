@@ -129,6 +129,12 @@ def test_commitment_keeps_a_moved_frontier_until_it_is_reached_or_excluded():
     assert np.allclose(_decide(st, cand, [0.0, 1.0])[1].goal_xy, [0, 3])
     st2, d = _decide(st, cand, [0.0, 1.0], params=params)
     assert np.allclose(d.goal_xy, [3.8, 0]) and d.reason == "committed"
+    # A future arrived since the last decision: the values decide (with hysteresis) again.
+    sel = select_waypoint(st, candidates_xy=cand, m_bar=np.array([0.0, 1.0]), m_fa=None,
+                          robot_xy=np.zeros(2), target_points_xy=None,
+                          reachable=traversable_mask(_room(free_box=(-2, -2, 8, 8)), 0.3),
+                          occ=_room(free_box=(-2, -2, 8, 8)), params=params, fresh_future=True)[1]
+    assert np.allclose(sel.goal_xy, [0, 3])
     # Excluded (reached, blacklisted or no longer revealing): the values decide again.
     st3, d = _decide(st2, cand, [0.0, 1.0], params=params, excluded=np.array([True, False]))
     assert np.allclose(d.goal_xy, [0, 3]) and d.reason == "argmax"
