@@ -13,7 +13,6 @@ non-loopback host needs --token-file (or the explicit --insecure-no-token). The 
 """
 
 import argparse
-import ipaddress
 import os
 import stat
 import sys
@@ -23,17 +22,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from evaluation.cli import ArgumentParser, UsageError, check_file, fail, load_scenario_arg  # noqa: E402
+from systems.remote_http import is_loopback as _is_loopback  # noqa: E402
 
 PROG = "serve_world_model.py"
-
-
-def _is_loopback(host: str) -> bool:
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -25,21 +25,18 @@ Note: no ``from __future__ import annotations`` here (RemoteConfig is loaded wit
 yaml_load_typed, which reads the field types at run time).
 """
 
-import asyncio
 import dataclasses
-import hmac
-import json
-import math
 import os
 import statistics
 import threading
 import time
 
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
+from systems.remote_http import ServerThread, RetryingClient, ServiceGuard, read_token_file  # noqa: F401 - re-exported
+from systems.remote_http import ascii_text as _ascii
 
 SERVICE_VERSION = "1.0"
 API_NAME = "flashworld-compatible /imagine"
-_MAX_DETAIL = 500  # characters of an error message passed on
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -97,23 +94,7 @@ class ServiceConfig:
     token: str | None = None
 
 
-def read_token_file(path: str) -> str:
-    """The first line of ``path`` (stripped); ValueError if it is missing or empty."""
-    try:
-        with open(path, "r", encoding="utf-8") as f:
-            token = f.readline().strip()
-    except OSError as e:
-        raise ValueError(f"cannot read token file {path!r}: {e}") from None
-    if not token:
-        raise ValueError(f"token file {path!r} is empty")
-    return token
-
-
 # ==================================================================================== client
-
-
-class _Retryable(Exception):
-    pass
 
 
 class RemoteWorldModel:
@@ -126,37 +107,17 @@ class RemoteWorldModel:
     name = "remote"
 
     def __init__(self, config: RemoteConfig | None = None):
-        try:
-            import httpx
-        except ImportError as e:  # pragma: no cover - depends on the installed extras
-            raise ValueError("world model 'remote' needs httpx (pip install '.[remote]')") from e
         from systems.imagination.world_models import flashworld_format  # noqa: F401 - fail early if missing
 
         self.config = cfg = config or RemoteConfig()
-        url = str(cfg.base_url).rstrip("/")
-        if not (url.startswith("http://") or url.startswith("https://")):
-            raise ValueError(f"remote: base_url must start with http:// or https://, got {cfg.base_url!r}")
-        if not (cfg.timeout_s > 0 and math.isfinite(cfg.timeout_s)):
-            raise ValueError(f"remote: timeout_s must be > 0, got {cfg.timeout_s}")
-        if not (0 <= int(cfg.retries) <= 10):
-            raise ValueError(f"remote: retries must be in [0, 10], got {cfg.retries}")
-        if not (cfg.backoff_s >= 0 and math.isfinite(cfg.backoff_s)):
-            raise ValueError(f"remote: backoff_s must be >= 0, got {cfg.backoff_s}")
-        if cfg.max_response_bytes <= 0 or cfg.max_request_bytes <= 0:
-            raise ValueError("remote: max_response_bytes and max_request_bytes must be > 0")
         if len(cfg.resolution) != 3 or any(int(v) <= 0 for v in cfg.resolution):
             raise ValueError(f"remote: resolution must be [n_frames, H, W], got {cfg.resolution}")
         if cfg.image_format not in ("png", "jpeg") or cfg.depth_encoding not in ("f32", "png16"):
             raise ValueError("remote: image_format must be png|jpeg and depth_encoding f32|png16")
-        self.base_url = url
-        headers = {"Accept": "application/octet-stream, application/json"}
-        if cfg.token_file:
-            headers["Authorization"] = "Bearer " + read_token_file(cfg.token_file)
-        self._httpx = httpx
-        # trust_env=False: no proxy or netrc from the environment; redirects are not followed.
-        self._client = httpx.Client(base_url=url, headers=headers, trust_env=False,
-                                    follow_redirects=False,
-                                    limits=httpx.Limits(max_connections=8, max_keepalive_connections=8))
+        self._http = RetryingClient(cfg, name="remote", error_cls=WorldModelError,
+                                    accept="application/octet-stream, application/json")
+        self.base_url = self._http.base_url
+        self._call = self._http.call
         self._is_oracle = False
         self._server_backend = "unknown"
 
@@ -167,7 +128,7 @@ class RemoteWorldModel:
         return self._is_oracle
 
     def close(self) -> None:
-        self._client.close()
+        self._http.close()
 
     def __enter__(self):
         return self
@@ -175,91 +136,9 @@ class RemoteWorldModel:
     def __exit__(self, *exc):
         self.close()
 
-    # ---- helpers
-    def _timeout(self, remaining: float):
-        r = max(remaining, 1e-3)
-        return self._httpx.Timeout(r, connect=min(float(self.config.connect_timeout_s), r))
-
-    def _send(self, method: str, path: str, deadline: float, body: bytes | None = None):
-        """One attempt: (status, headers, body bytes). Raises _Retryable or WorldModelError."""
-        httpx = self._httpx
-        cap = int(self.config.max_response_bytes)
-        try:
-            kw = {"timeout": self._timeout(deadline - time.monotonic())}
-            if body is not None:
-                kw["content"] = body
-                kw["headers"] = {"Content-Type": "application/json"}
-            with self._client.stream(method, path, **kw) as r:
-                cl = r.headers.get("content-length")
-                if cl is not None and cl.isdigit() and int(cl) > cap:
-                    raise WorldModelError(f"remote: response of {int(cl)} bytes exceeds "
-                                          f"max_response_bytes={cap}")
-                buf = bytearray()
-                for chunk in r.iter_bytes():
-                    buf += chunk
-                    if len(buf) > cap:
-                        raise WorldModelError(f"remote: response exceeds max_response_bytes={cap}")
-                    if time.monotonic() > deadline:
-                        raise WorldModelError(f"remote: deadline of {self.config.timeout_s} s passed "
-                                              "while receiving the response")
-                return r.status_code, r.headers, bytes(buf)
-        except httpx.TimeoutException as e:
-            if time.monotonic() >= deadline - 1e-3:
-                raise WorldModelError(f"remote: no answer within the deadline of {self.config.timeout_s} s "
-                                      f"({type(e).__name__})") from None
-            raise _Retryable(f"{type(e).__name__}: {e}") from None
-        except httpx.TransportError as e:
-            raise _Retryable(f"{type(e).__name__}: {e or 'connection failed'}") from None
-        except httpx.HTTPError as e:
-            raise WorldModelError(f"remote: HTTP client error {type(e).__name__}: {e}") from None
-
-    @staticmethod
-    def _detail(data: bytes) -> str:
-        try:
-            d = json.loads(data.decode("utf-8"))
-            text = d.get("detail", d) if isinstance(d, dict) else d
-        except (ValueError, UnicodeDecodeError):
-            text = data[:_MAX_DETAIL].decode("utf-8", "replace")
-        return str(text)[:_MAX_DETAIL]
-
-    def _call(self, method: str, path: str, body: bytes | None, deadline: float):
-        """Attempts with bounded exponential backoff; (headers, body, attempts) of the 200 answer."""
-        cfg = self.config
-        last = "no attempt made"
-        attempts = 0
-        for attempt in range(int(cfg.retries) + 1):
-            if time.monotonic() >= deadline:
-                break
-            attempts += 1
-            try:
-                status, headers, data = self._send(method, path, deadline, body)
-            except _Retryable as e:
-                last = f"connection error: {e}"
-            else:
-                if status == 200:
-                    return headers, data, attempts
-                detail = self._detail(data)
-                if status < 500:
-                    raise WorldModelError(f"remote: the service refused the request (HTTP {status}): {detail}")
-                last = f"HTTP {status}: {detail}"
-            if attempt < int(cfg.retries):
-                pause = float(cfg.backoff_s) * (2.0 ** attempt)
-                if time.monotonic() + pause >= deadline:
-                    break
-                time.sleep(pause)
-        raise WorldModelError(f"remote: {self.base_url}{path} failed after {attempts} attempt(s) "
-                              f"within {cfg.timeout_s} s: {last}")
-
     # ---- API
     def health(self) -> dict:
-        deadline = time.monotonic() + min(float(self.config.timeout_s), 10.0)
-        headers, data, _ = self._call("GET", "/health", None, deadline)
-        try:
-            doc = json.loads(data.decode("utf-8"))
-        except (ValueError, UnicodeDecodeError) as e:
-            raise WorldModelError(f"remote: /health did not answer JSON: {e}") from None
-        if not isinstance(doc, dict):
-            raise WorldModelError("remote: /health did not answer a JSON object")
+        doc = self._http.get_json("/health")
         self._is_oracle = bool(doc.get("is_oracle", False)) or self._is_oracle
         self._server_backend = str(doc.get("backend", self._server_backend))
         return doc
@@ -319,51 +198,6 @@ class RemoteWorldModel:
 # ==================================================================================== service
 
 
-def _ascii(text: str, limit: int = 200) -> str:
-    return "".join(c if 32 <= ord(c) < 127 else "?" for c in str(text))[:limit]
-
-
-class _ServiceState:
-    def __init__(self, backend, cfg: ServiceConfig):
-        self.backend = backend
-        self.cfg = cfg
-        self.slots = asyncio.Semaphore(max(1, int(cfg.max_concurrency)))
-        self.admitted = 0
-        self.counters = {"requests": 0, "ok": 0, "client_errors": 0, "backend_errors": 0,
-                         "busy": 0, "timeouts": 0}
-
-
-def _call_in_thread(fn, arg, on_done) -> "asyncio.Future":
-    """Runs fn(arg) in a daemon thread (a hung backend never blocks interpreter exit); the returned
-    future settles on the event loop, where ``on_done()`` is called once the thread has finished."""
-    loop = asyncio.get_running_loop()
-    fut = loop.create_future()
-
-    def target():
-        try:
-            res, err = fn(arg), None
-        except BaseException as e:  # noqa: BLE001 - handed to the awaiting request
-            res, err = None, e
-
-        def settle():
-            on_done()
-            if not fut.done():
-                if err is None:
-                    fut.set_result(res)
-                else:
-                    fut.set_exception(err)
-
-        try:
-            loop.call_soon_threadsafe(settle)
-        except RuntimeError:  # the loop has closed (service shut down): nothing to report to
-            pass
-
-    # Mark a late exception (after a 504) as retrieved, so asyncio does not log it at exit.
-    fut.add_done_callback(lambda f: f.cancelled() or f.exception())
-    threading.Thread(target=target, name="world-model-call", daemon=True).start()
-    return fut
-
-
 def create_app(backend, config: ServiceConfig | None = None):
     """The FastAPI app serving ``backend`` (any object with ``imagine(ImaginationRequest)``).
 
@@ -376,66 +210,20 @@ def create_app(backend, config: ServiceConfig | None = None):
     FlashWorld exports, forwarded as it is (the client validates it). Optional attributes:
     ``name``, ``is_oracle``, ``needs_depth`` / ``needs_world_pose`` (default True)."""
     from fastapi import FastAPI, Request
-    from fastapi.responses import JSONResponse, Response
-    from starlette.requests import ClientDisconnect
+    from fastapi.responses import Response
 
     from systems.gaussians import gaussians_problems
     from systems.imagination.world_models import flashworld_format as fw
 
     cfg = config or ServiceConfig()
-    st = _ServiceState(backend, cfg)
     limits = fw.RequestLimits(max_cameras=int(cfg.max_cameras), max_extent_m=float(cfg.max_extent_m),
                               require_depth=bool(getattr(backend, "needs_depth", True)),
                               require_pose=bool(getattr(backend, "needs_world_pose", True)))
-    token = cfg.token.encode("utf-8") if cfg.token else None
     backend_name = _ascii(getattr(backend, "name", type(backend).__name__))
     backend_oracle = bool(getattr(backend, "is_oracle", False))
+    st = ServiceGuard(cfg, backend_name, thread_name="world-model-call")
     app = FastAPI(title="Schrödinger's Navigator world-model service", version=SERVICE_VERSION,
                   docs_url=None, redoc_url=None, openapi_url=None)
-
-    def error(status: int, detail: str, headers: dict | None = None):
-        if 400 <= status < 500:
-            st.counters["client_errors"] += 1
-        return JSONResponse({"detail": str(detail)[:_MAX_DETAIL]}, status_code=status, headers=headers)
-
-    def check_auth(request: Request):
-        if token is None:
-            return None
-        auth = request.headers.get("authorization")
-        if not auth:
-            return error(401, "missing bearer token", {"WWW-Authenticate": "Bearer"})
-        scheme, _, cred = auth.partition(" ")
-        if scheme.lower() != "bearer" or not hmac.compare_digest(cred.strip().encode("utf-8", "replace"), token):
-            return error(403, "invalid bearer token")
-        return None
-
-    async def read_body(request: Request):
-        cl = request.headers.get("content-length")
-        if cl is not None:
-            if not cl.strip().isdigit():
-                return None, error(400, "invalid Content-Length")
-            if int(cl) > cfg.max_request_bytes:
-                return None, error(413, f"request body of {int(cl)} bytes exceeds {cfg.max_request_bytes}")
-        chunks, size = [], 0
-
-        async def pull():
-            nonlocal size
-            async for chunk in request.stream():
-                size += len(chunk)
-                if size > cfg.max_request_bytes:
-                    return False
-                chunks.append(chunk)
-            return True
-
-        try:
-            ok = await asyncio.wait_for(pull(), timeout=cfg.body_timeout_s)
-        except asyncio.TimeoutError:
-            return None, error(408, f"request body not received within {cfg.body_timeout_s} s")
-        except ClientDisconnect:
-            return None, error(400, "client disconnected while sending the body")
-        if not ok:
-            return None, error(413, f"request body exceeds {cfg.max_request_bytes} bytes")
-        return b"".join(chunks), None
 
     def run_backend(decoded):
         """In a worker thread: the backend call, output check and PLY encoding."""
@@ -465,7 +253,7 @@ def create_app(backend, config: ServiceConfig | None = None):
 
     @app.get("/health")
     async def health(request: Request):
-        denied = check_auth(request)
+        denied = st.check_auth(request)
         if denied is not None:
             return denied
         return {"status": "ok", "api": API_NAME, "version": SERVICE_VERSION, "backend": backend_name,
@@ -477,93 +265,12 @@ def create_app(backend, config: ServiceConfig | None = None):
 
     @app.post("/imagine")
     async def imagine(request: Request):
-        st.counters["requests"] += 1
-        denied = check_auth(request)
-        if denied is not None:
-            return denied
-        ctype = request.headers.get("content-type", "application/json").split(";")[0].strip().lower()
-        if ctype != "application/json":
-            return error(415, f"Content-Type must be application/json, got {ctype!r}")
-        if st.admitted >= cfg.max_concurrency + cfg.max_queue:
-            st.counters["busy"] += 1
-            return JSONResponse({"detail": "service busy: queue full"}, status_code=503,
-                                headers={"Retry-After": "1"})
-        st.admitted += 1
-        try:
-            body, err = await read_body(request)
-            if err is not None:
-                return err
-            try:
-                decoded = await asyncio.to_thread(fw.decode_request, body, limits)
-            except fw.RequestError as e:
-                return error(e.status, str(e))
-            except Exception as e:  # noqa: BLE001 - a malformed body must never give a 500
-                return error(400, f"malformed request ({type(e).__name__}: {e})")
-            try:
-                await asyncio.wait_for(st.slots.acquire(), timeout=cfg.queue_timeout_s)
-            except asyncio.TimeoutError:
-                st.counters["busy"] += 1
-                return JSONResponse({"detail": f"service busy: no backend slot within {cfg.queue_timeout_s} s"},
-                                    status_code=503, headers={"Retry-After": "1"})
-            try:
-                fut = _call_in_thread(run_backend, decoded, st.slots.release)  # the slot follows the thread
-            except BaseException:
-                st.slots.release()
-                raise
-            try:
-                data, headers = await asyncio.wait_for(asyncio.shield(fut), timeout=cfg.backend_timeout_s)
-            except asyncio.TimeoutError:
-                st.counters["timeouts"] += 1
-                return JSONResponse({"detail": f"backend {backend_name!r} did not answer within "
-                                               f"{cfg.backend_timeout_s} s"}, status_code=504)
-            except Exception as e:  # noqa: BLE001 - backend failures are reported, never hang
-                st.counters["backend_errors"] += 1
-                return error(500, f"backend {backend_name!r} failed: {type(e).__name__}: {e}")
-            st.counters["ok"] += 1
-            return Response(content=data, media_type="application/octet-stream", headers=headers)
-        finally:
-            st.admitted -= 1
+        return await st.handle(request, lambda body: fw.decode_request(body, limits), run_backend,
+                               lambda res: Response(content=res[0], media_type="application/octet-stream",
+                                                    headers=res[1]))
 
     app.state.world_model_state = st
     return app
-
-
-class ServerThread:
-    """Runs an app with uvicorn in a background thread on 127.0.0.1 (port 0 = ephemeral).
-
-        with ServerThread(create_app(backend)) as srv:
-            RemoteWorldModel(RemoteConfig(base_url=srv.base_url))
-    """
-
-    def __init__(self, app, host: str = "127.0.0.1", port: int = 0, startup_timeout_s: float = 15.0):
-        import uvicorn
-
-        self._config = uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False,
-                                      lifespan="off", ws="none", timeout_graceful_shutdown=2)
-        self._server = uvicorn.Server(self._config)
-        self._thread = threading.Thread(target=self._server.run, name="world-model-service", daemon=True)
-        self._startup_timeout_s = startup_timeout_s
-        self.host = host
-        self.port = None
-
-    @property
-    def base_url(self) -> str:
-        return f"http://{self.host}:{self.port}"
-
-    def __enter__(self):
-        self._thread.start()
-        t_end = time.monotonic() + self._startup_timeout_s
-        while not self._server.started:
-            if not self._thread.is_alive() or time.monotonic() > t_end:
-                self._server.should_exit = True
-                raise RuntimeError("world-model service did not start")
-            time.sleep(0.01)
-        self.port = self._server.servers[0].sockets[0].getsockname()[1]
-        return self
-
-    def __exit__(self, *exc):
-        self._server.should_exit = True
-        self._thread.join(timeout=10.0)
 
 
 # ==================================================================================== bench
