@@ -19,7 +19,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("models", "systems", "scenes", "diagrams", "evaluation", "scripts")
 STAGES = ("perception", "imagination", "decision", "control", "robot", "sim")
-GROUND_FLOOR = {"gaussians", "nputil", "remote_http", "types", "voxels"}  # modules directly under systems/
+GROUND_FLOOR = {"gaussians", "image_codec", "nputil", "remote_http", "types", "voxels"}  # modules directly under systems/
 # stage -> the stages it may import, each with the reason
 STAGE_DEPS = {
     "perception": set(),

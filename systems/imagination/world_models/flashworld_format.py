@@ -71,17 +71,17 @@ With F = diag(1, -1, -1) (a rotation by pi about x, det +1):
 from __future__ import annotations
 
 import base64
-import binascii
 import dataclasses
 import json
-import re
-import struct
 from typing import Annotated, Literal, Optional
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from systems.gaussians import SOURCE_IMG, Gaussians, make_gaussians
+from systems.image_codec import RequestError, decode_image, decode_png, depth_to_png16_mm, encode_image_data_url
+from systems.image_codec import b64decode as _b64
+from systems.image_codec import encode_png as _encode_png
 from systems.imagination.world_models.base import ImaginationRequest
 from systems.imagination.world_models.ply_io import PlyFormatError, SplatCloud, read_ply, to_ply_bytes
 
@@ -249,14 +249,6 @@ class RequestLimits:
     require_pose: bool = True  # the backend needs X_WC (the layout's gravity, oracles)
 
 
-class RequestError(ValueError):
-    """A request the service refuses: ``status`` (400 / 422) and a message for the client."""
-
-    def __init__(self, status: int, message: str):
-        super().__init__(message)
-        self.status = int(status)
-
-
 @dataclasses.dataclass(kw_only=True)
 class DecodedRequest:
     request: ImaginationRequest  # in Ŵ (Drake axes), ready for any local backend
@@ -273,71 +265,8 @@ class DecodedRequest:
 # ---------------------------------------------------------------------------------- encoding
 
 
-def _png_or_jpeg_size(blob: bytes) -> tuple[str, int, int]:
-    """(format, width, height) read from a PNG IHDR or a JPEG SOF marker without decoding."""
-    if blob[:8] == b"\x89PNG\r\n\x1a\n":
-        if len(blob) < 24 or blob[12:16] != b"IHDR":
-            raise RequestError(422, "PNG without an IHDR chunk")
-        w, h = struct.unpack(">II", blob[16:24])
-        return "png", w, h
-    if blob[:3] == b"\xff\xd8\xff":
-        i, n = 2, len(blob)
-        for _ in range(4096):  # bounded marker walk
-            while i < n and blob[i] != 0xFF:
-                i += 1
-            while i < n and blob[i] == 0xFF:
-                i += 1
-            if i + 3 > n:
-                break
-            marker = blob[i]
-            i += 1
-            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-                continue
-            seg = struct.unpack(">H", blob[i:i + 2])[0]
-            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-                if i + 7 > n:
-                    break
-                h, w = struct.unpack(">HH", blob[i + 3:i + 7])
-                return "jpeg", w, h
-            i += seg
-        raise RequestError(422, "JPEG without a frame header (SOF)")
-    raise RequestError(422, "image is neither PNG nor JPEG")
-
-
-_DATA_URL = re.compile(r"^data:image/(png|jpeg|jpg);base64,", re.ASCII)
-
-
-def _b64(text: str, what: str) -> bytes:
-    try:
-        if isinstance(text, str):
-            text = text.encode("ascii")  # UnicodeEncodeError is a ValueError
-        try:
-            return binascii.a2b_base64(text, strict_mode=True)  # Python >= 3.11: one validating pass
-        except TypeError:  # pragma: no cover - Python 3.10
-            return base64.b64decode(text, validate=True)
-    except (binascii.Error, ValueError) as e:
-        raise RequestError(422, f"{what} is not valid base64 ({e})") from None
-
-
 def _decode_image(prompt: str, limits: RequestLimits, what: str = "image_prompt") -> np.ndarray:
-    m = _DATA_URL.match(prompt)
-    if m:
-        payload = prompt[m.end():]
-    elif prompt.startswith("data:"):
-        raise RequestError(422, f"{what}: only data:image/png;base64 and data:image/jpeg;base64 URLs "
-                                "are accepted")
-    else:
-        payload = prompt  # bare base64 (FlashWorld accepts it; file paths are refused)
-    blob = _b64(payload, what)
-    fmt, w, h = _png_or_jpeg_size(blob)
-    if not (1 <= w <= limits.max_side and 1 <= h <= limits.max_side):
-        raise RequestError(422, f"{what}: {fmt} of {w} x {h} pixels exceeds {limits.max_side} per side")
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_COLOR)
-    if img is None or img.ndim != 3 or img.shape[:2] != (h, w) or img.shape[2] != 3:
-        raise RequestError(422, f"{what}: undecodable {fmt} image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)  # (much faster than a negative-stride copy)
+    return decode_image(prompt, limits.max_side, what)
 
 
 def _decode_array(a: ArrayJSON, name: str, allowed: tuple[str, ...], limits: RequestLimits) -> np.ndarray:
@@ -353,48 +282,14 @@ def _decode_array(a: ArrayJSON, name: str, allowed: tuple[str, ...], limits: Req
                                     f"{a.encoding} of shape [{h}, {w}]")
         arr = np.frombuffer(blob, "<f4" if a.encoding == "f32" else "<i4").reshape(h, w)
         return arr.astype(np.float32 if a.encoding == "f32" else np.int32)
-    fmt, pw, ph = _png_or_jpeg_size(blob)
-    if fmt != "png" or (ph, pw) != (h, w):
-        raise RequestError(422, f"{name}: png16 data must be a {w} x {h} PNG, got {fmt} {pw} x {ph}")
-    import cv2
-
-    img = cv2.imdecode(np.frombuffer(blob, np.uint8), cv2.IMREAD_UNCHANGED)
-    if img is None or img.dtype != np.uint16 or img.shape != (h, w):
-        raise RequestError(422, f"{name}: png16 data is not a single-channel 16-bit PNG of shape [{h}, {w}]")
-    return img
-
-
-def _encode_png(img: np.ndarray) -> bytes:
-    import cv2
-
-    params = [cv2.IMWRITE_PNG_COMPRESSION, 1]
-    if hasattr(cv2, "IMWRITE_PNG_FILTER"):  # no per-row filter search: ~5x faster, ~25 % larger
-        params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
-    ok, buf = cv2.imencode(".png", img, params)
-    if not ok:
-        raise ValueError("PNG encoding failed")
-    return buf.tobytes()
+    return decode_png(blob, (h, w), np.uint16, f"{name}: png16 data")
 
 
 def _encode_parts(request: ImaginationRequest, resolution, image_format: str, jpeg_quality: int,
                   depth_encoding: str):
     """(rest, image data URL, depth meta, depth base64, labels meta | None, labels base64 | None);
     the large fields stay ASCII bytes so that the body is spliced, not re-escaped by json."""
-    import cv2
-
-    rgb = np.asarray(request.rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise ValueError(f"rgb must be (H, W, 3), got {rgb.shape}")
-    bgr = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2BGR)
-    if image_format == "png":
-        image = b"data:image/png;base64," + base64.b64encode(_encode_png(bgr))
-    elif image_format == "jpeg":
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)])
-        if not ok:
-            raise ValueError("JPEG encoding failed")
-        image = b"data:image/jpeg;base64," + base64.b64encode(buf.tobytes())
-    else:
-        raise ValueError(f"image_format must be 'png' or 'jpeg', got {image_format!r}")
+    image = encode_image_data_url(request.rgb, image_format, jpeg_quality)
     K = np.asarray(request.K, float)
     fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
     poses = np.concatenate([np.eye(4)[None], np.asarray(request.X_WhatC, float)], axis=0)
@@ -408,8 +303,7 @@ def _encode_parts(request: ImaginationRequest, resolution, image_format: str, jp
         dmeta = {"encoding": "f32", "shape": [h, w]}
         dblob = base64.b64encode(np.ascontiguousarray(depth, "<f4").tobytes())
     elif depth_encoding == "png16":
-        d = np.where(np.isfinite(depth) & (depth > 0), depth, 0.0)
-        mm = np.clip(np.rint(d / 0.001), 0, 65535).astype(np.uint16)
+        mm = depth_to_png16_mm(depth)
         dmeta = {"encoding": "png16", "shape": [h, w], "scale": 0.001}
         dblob = base64.b64encode(_encode_png(mm))
     else:
