@@ -9,7 +9,10 @@ station's port names (minus the simulation-only gt_* ports), STYLE.md section 3.
 Inside (reach them with GetSubsystemByName): "safety" (systems/safety.SafetyFilter, its
 ``safety_status`` port: the watchdog's faults), "go2" (systems/go2_sdk.Go2Interface, its
 ``go2_status`` port and ``.link``: the SDK link, the sender-thread watchdog's faults), "camera"
-(systems/realsense_source.RealSenseSource). Run the Simulator at real-time rate 1.
+(systems/realsense_source.RealSenseSource), and with a segmenter configured (issue 18)
+"segmentation" (systems/perception/async_segmentation.AsyncSegmentation, its
+``segmentation_status`` port: latency, failures, timeouts): the exported ``rgbd`` is then its
+labelled frame (the safety watchdog still reads the camera's). Run the Simulator at real-time rate 1.
 Call :func:`CloseHardwareStation` (ends in StopMove) when done.
 """
 
@@ -21,6 +24,8 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from models.go2.params import load_go2_params
 from scenes.scenario import Scenario
 from systems.control.safety import SafetyConfig, SafetyFilter
+from systems.perception.async_segmentation import AsyncSegmentation
+from systems.perception.segmenters import SegmenterSpec, make_segmenter_from_spec
 from systems.robot.go2_sdk import Go2Interface, Go2Link, Go2SdkConfig, init_dds
 from systems.robot.realsense_source import RealSenseConfig, RealSenseSource, make_camera
 
@@ -32,11 +37,14 @@ class HardwareStationConfig:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)  # clamp + watchdog
     go2_params_file: str = ""  # go2.yaml to load; "" = models/go2/go2.yaml
     odom_at_start: bool = True  # the odometry origin is the scenario's start pose (world_from_odom)
+    segmenter: SegmenterSpec = dataclasses.field(default_factory=SegmenterSpec)  # label source; kind "none" = the camera's labels
 
 
 def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None = None,
-                        *, link: Go2Link | None = None, camera=None) -> Diagram:
-    """Builds the hardware station. ``link`` / ``camera`` may be injected (tests)."""
+                        *, link: Go2Link | None = None, camera=None, segmenter=None,
+                        segmenter_executor=None) -> Diagram:
+    """Builds the hardware station. ``link`` / ``camera`` / ``segmenter`` (else from
+    ``config.segmenter``) / ``segmenter_executor`` may be injected (tests)."""
     config = config or HardwareStationConfig()
     params = load_go2_params(config.go2_params_file) if config.go2_params_file else load_go2_params()
     go2_cfg = config.go2
@@ -57,7 +65,14 @@ def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None
     builder.Connect(go2.GetOutputPort("X_WB"), cam.GetInputPort("X_WB"))
     builder.Connect(cam.GetOutputPort("rgbd"), safety.GetInputPort("rgbd"))
     builder.ExportInput(safety.GetInputPort("velocity_command_in"), "velocity_command")
-    builder.ExportOutput(cam.GetOutputPort("rgbd"), "rgbd")
+    rgbd = cam.GetOutputPort("rgbd")
+    segmenter = segmenter if segmenter is not None else make_segmenter_from_spec(config.segmenter)
+    if segmenter is not None:
+        seg = builder.AddNamedSystem("segmentation", AsyncSegmentation(segmenter, config.segmenter.stage,
+                                                                       segmenter_executor))
+        builder.Connect(rgbd, seg.GetInputPort("rgbd_in"))
+        rgbd = seg.GetOutputPort("rgbd")
+    builder.ExportOutput(rgbd, "rgbd")
     builder.ExportOutput(go2.GetOutputPort("X_WB"), "X_WB")
     builder.ExportOutput(go2.GetOutputPort("base_velocity"), "base_velocity")
     diagram = builder.Build()
@@ -71,3 +86,7 @@ def CloseHardwareStation(station: Diagram) -> None:
     camera = station.GetSubsystemByName("camera").camera
     if hasattr(camera, "close"):
         camera.close()
+    if station.HasSubsystemNamed("segmentation"):
+        segmenter = station.GetSubsystemByName("segmentation").segmenter
+        if hasattr(segmenter, "close"):
+            segmenter.close()
