@@ -59,6 +59,8 @@ CASES = [
     # world-model service and the hardware path
     ("serve_world_model.py", ["--backend", "bogus"], "'bogus'"),
     ("serve_world_model.py", ["--backend", "oracle", "--scenario", f"{T}/nope.yaml"], "nope.yaml"),
+    ("serve_segmenter.py", ["--backend", "bogus"], "'bogus'"),
+    ("serve_segmenter.py", ["--backend", "torchscript", "--model", f"{T}/nope.pt"], "nope.pt"),
     ("run_hardware_episode.py", ["--scenario", f"{T}/nope.yaml", "--work-dir", f"{T}/w", "--out", f"{T}/r.json"],
      "nope.yaml"),
     ("run_hardware_episode.py", ["--variant", "bogus", "--out", f"{T}/r.json"], "'bogus'"),

@@ -574,3 +574,37 @@ def test_segmenter_spec_factory(tmp_path):
         make_segmenter_from_spec(SegmenterSpec(kind="glee"))
     with pytest.raises(ValueError, match="cannot load"):
         make_segmenter_from_spec(SegmenterSpec(kind="torchscript"))
+
+
+# ------------------------------------------------------------------------------ the service's script
+
+
+def _serve_script():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "scripts" / "serve_segmenter.py"
+    spec = importlib.util.spec_from_file_location("serve_segmenter", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def make_fake_backend(config_text):
+    """A --backend-factory target (tests.test_segmenters:make_fake_backend)."""
+    return FakeOpenVocabBackend()
+
+
+def test_serve_script_refuses_unsafe_setups_and_builds_backends(tmp_path, capsys):
+    mod = _serve_script()
+    assert mod.main(["--host", "0.0.0.0"]) == 2
+    assert "without --token-file" in capsys.readouterr().err
+    assert mod.main(["--backend", "torchscript"]) == 2
+    assert "--model" in capsys.readouterr().err
+    assert mod.main(["--token-file", str(tmp_path / "missing")]) == 2
+    assert mod.main(["--backend-factory", "tests.test_segmenters:nope"]) == 2
+    assert "cannot build the backend" in capsys.readouterr().err
+    args = mod.build_parser().parse_args(["--backend-factory", "tests.test_segmenters:make_fake_backend"])
+    assert type(mod.make_backend(args, None)).__name__ == "FakeOpenVocabBackend"
+    b = mod.make_backend(mod.build_parser().parse_args(["--backend", "noisy", "--seed", "2"]), "spurious_rate: 0.0\n")
+    assert b.needs_labels and b.segmenter.config.spurious_rate == 0.0

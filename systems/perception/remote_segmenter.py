@@ -321,29 +321,39 @@ class RemoteSegmenter:
 # ==================================================================================== service
 
 
-class SimulatedInstanceBackend:
-    """Serves a simulated segmenter (GroundTruthSegmenter / NoisySegmenter) as instances: the
-    request's ground-truth labels -> the segmenter -> one instance per connected component, its
-    label the category's name as words ("tv monitor"), its score the mean confidence.
-    SIMULATION ONLY (it needs the ground truth)."""
+class SegmenterInstanceBackend:
+    """Serves any ``Segmenter`` (label image) as instances: one per 8-connected component of each
+    category, its label the category's name as words ("tv monitor"), its score the component's
+    mean confidence. E.g. a TorchScript model on the GPU server."""
 
-    needs_labels = True
-    is_simulated = True
+    needs_labels = False
+    is_simulated = False
 
     def __init__(self, segmenter, min_area_px: int = 4):
         from scenes import categories
 
         self.segmenter = segmenter
         self.min_area_px = int(min_area_px)
-        self.name = f"simulated:{segmenter.describe().get('segmenter', type(segmenter).__name__)}"
+        self.name = f"{'simulated:' if self.is_simulated else ''}" \
+                    f"{segmenter.describe().get('segmenter', type(segmenter).__name__)}"
         self._names = {c.id: c.name.replace("_", " ") for c in categories.all_categories() if c.id != 0}
 
     def segment_instances(self, req: SegmentRequest) -> list[SegmentInstance]:
-        depth = req.depth if req.depth is not None else np.ones(req.labels.shape, np.float32)
-        frame = RgbdFrame(rgb=req.rgb, depth=depth, labels=req.labels, timestamp=float(req.timestamp),
+        shape = req.rgb.shape[:2]
+        depth = req.depth if req.depth is not None else np.ones(shape, np.float32)
+        labels = req.labels if req.labels is not None else np.zeros((0, 0), np.int32)
+        frame = RgbdFrame(rgb=req.rgb, depth=depth, labels=labels, timestamp=float(req.timestamp),
                           source="remote_request")
         seg = self.segmenter.segment(frame)
         return labels_to_instances(seg.labels, seg.confidence, self._names, self.min_area_px)
+
+
+class SimulatedInstanceBackend(SegmenterInstanceBackend):
+    """A simulated segmenter (GroundTruthSegmenter / NoisySegmenter) behind the service: it reads
+    the request's ground-truth labels. SIMULATION ONLY."""
+
+    needs_labels = True
+    is_simulated = True
 
 
 def create_app(backend, config: SegmenterServiceConfig | None = None):
