@@ -18,8 +18,6 @@ returns an object with ``segment_instances(SegmentRequest) -> list[SegmentInstan
 
 import argparse
 import importlib
-import os
-import stat
 import sys
 from pathlib import Path
 
@@ -27,7 +25,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from evaluation.cli import ArgumentParser, UsageError, check_file, fail  # noqa: E402
-from systems.remote_http import is_loopback  # noqa: E402
+from systems.remote_http import add_service_arguments, run_service, service_limits, service_token  # noqa: E402
 
 PROG = "serve_segmenter.py"
 BACKENDS = ("ground_truth", "noisy", "torchscript")
@@ -45,19 +43,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--model", help="TorchScript file (--backend torchscript)")
     ap.add_argument("--class-names", help="comma-separated class names (--backend torchscript; else the file's class_names.json)")
     ap.add_argument("--seed", type=int, default=0, help="--backend noisy: its seed")
-    ap.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback only)")
-    ap.add_argument("--port", type=int, default=8766)
-    ap.add_argument("--token-file", help="file whose first line is the bearer token clients must send")
-    ap.add_argument("--insecure-no-token", action="store_true",
-                    help="allow a non-loopback --host without a token (not recommended)")
-    ap.add_argument("--max-request-mb", type=float, default=d.max_request_bytes / 2**20)
     ap.add_argument("--max-side", type=int, default=d.max_side)
     ap.add_argument("--max-instances", type=int, default=d.max_instances)
-    ap.add_argument("--max-concurrency", type=int, default=d.max_concurrency)
-    ap.add_argument("--max-queue", type=int, default=d.max_queue)
-    ap.add_argument("--backend-timeout", type=float, default=d.backend_timeout_s, help="seconds -> 504")
-    ap.add_argument("--queue-timeout", type=float, default=d.queue_timeout_s, help="seconds -> 503")
-    ap.add_argument("--body-timeout", type=float, default=d.body_timeout_s, help="seconds -> 408")
+    add_service_arguments(ap, d, port=8766)
     return ap
 
 
@@ -92,7 +80,6 @@ def make_backend(args, config_text: str | None):
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     from systems.perception.remote_segmenter import SegmenterServiceConfig, create_app
-    from systems.remote_http import read_token_file
 
     if args.backend == "torchscript" and not args.backend_factory and not args.model:
         return fail(PROG, "--backend torchscript needs --model FILE")
@@ -102,32 +89,18 @@ def main(argv=None) -> int:
         config = check_file(args.config, "--config file").read_text() if args.config else None
     except UsageError as e:
         return fail(PROG, e)
-    token = None
-    if args.token_file:
-        try:
-            token = read_token_file(args.token_file)
-        except ValueError as e:
-            return fail(PROG, e)
-        if os.stat(args.token_file).st_mode & (stat.S_IRGRP | stat.S_IROTH):
-            print(f"warning: token file {args.token_file} is readable by group/others (chmod 600)", file=sys.stderr)
-    if not is_loopback(args.host) and token is None and not args.insecure_no_token:
-        return fail(PROG, f"refusing to bind {args.host} without --token-file (use an SSH tunnel to 127.0.0.1, "
-                    "or pass --insecure-no-token)")
+    try:
+        token = service_token(args)
+    except ValueError as e:
+        return fail(PROG, e)
     try:
         backend = make_backend(args, config)
     except (ValueError, OSError, ImportError, AttributeError, RuntimeError) as e:
         return fail(PROG, f"cannot build the backend: {e}")
-    cfg = SegmenterServiceConfig(max_request_bytes=int(args.max_request_mb * 2**20), max_side=args.max_side,
-                                 max_instances=args.max_instances, max_concurrency=args.max_concurrency,
-                                 max_queue=args.max_queue, backend_timeout_s=args.backend_timeout,
-                                 queue_timeout_s=args.queue_timeout, body_timeout_s=args.body_timeout, token=token)
-    app = create_app(backend, cfg)
-    import uvicorn
-
-    print(f"serving segmenter {getattr(backend, 'name', type(backend).__name__)!r} "
-          f"(simulated={bool(getattr(backend, 'is_simulated', False))}) on http://{args.host}:{args.port} "
-          f"{'with' if token else 'without'} bearer token", file=sys.stderr)
-    uvicorn.run(app, host=args.host, port=args.port, log_level="info", access_log=False, lifespan="off")
+    cfg = SegmenterServiceConfig(max_side=args.max_side, max_instances=args.max_instances, token=token,
+                                 **service_limits(args))
+    run_service(create_app(backend, cfg), args, f"segmenter {getattr(backend, 'name', type(backend).__name__)!r} "
+                f"(simulated={bool(getattr(backend, 'is_simulated', False))})", token)
     return 0
 
 

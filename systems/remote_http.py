@@ -198,6 +198,19 @@ class RetryingClient:
         return doc
 
 
+class ClientOwner:
+    """``close()`` and the context manager for a client class holding a RetryingClient in ``self._http``."""
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 # ==================================================================================== service
 
 
@@ -303,6 +316,23 @@ class ServiceGuard:
             return None, self.error(413, f"request body exceeds {cfg.max_request_bytes} bytes")
         return b"".join(chunks), None
 
+    def add_health(self, app, **extra) -> None:
+        """``GET /health`` on ``app`` (behind the token): status, backend, limits, counters + ``extra``."""
+        from fastapi import Request
+
+        cfg = self.cfg
+
+        async def health(request: Request):
+            denied = self.check_auth(request)
+            if denied is not None:
+                return denied
+            return {"status": "ok", **extra, "backend": self.backend_name,
+                    "max_request_bytes": cfg.max_request_bytes, "max_concurrency": cfg.max_concurrency,
+                    "max_queue": cfg.max_queue, "backend_timeout_s": cfg.backend_timeout_s,
+                    "in_flight": self.admitted, "counters": dict(self.counters)}
+
+        app.add_api_route("/health", health, methods=["GET"])
+
     def busy(self, detail: str):
         self.counters["busy"] += 1
         return self._json({"detail": detail}, status_code=503, headers={"Retry-After": "1"})
@@ -395,3 +425,57 @@ class ServerThread:
     def __exit__(self, *exc):
         self._server.should_exit = True
         self._thread.join(timeout=10.0)
+
+
+# ==================================================================================== command line
+
+
+def add_service_arguments(ap, defaults, port: int) -> None:
+    """The serve scripts' shared options (bind, token, limits); ``defaults`` is a service config."""
+    ap.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1, loopback only)")
+    ap.add_argument("--port", type=int, default=port)
+    ap.add_argument("--token-file", help="file whose first line is the bearer token clients must send")
+    ap.add_argument("--insecure-no-token", action="store_true",
+                    help="allow a non-loopback --host without a token (not recommended)")
+    ap.add_argument("--max-request-mb", type=float, default=defaults.max_request_bytes / 2**20)
+    ap.add_argument("--max-concurrency", type=int, default=defaults.max_concurrency)
+    ap.add_argument("--max-queue", type=int, default=defaults.max_queue)
+    ap.add_argument("--backend-timeout", type=float, default=defaults.backend_timeout_s, help="seconds -> 504")
+    ap.add_argument("--queue-timeout", type=float, default=defaults.queue_timeout_s, help="seconds -> 503")
+    ap.add_argument("--body-timeout", type=float, default=defaults.body_timeout_s, help="seconds -> 408")
+
+
+def service_token(args) -> str | None:
+    """The bearer token of --token-file (a warning on stderr if others can read it); ValueError for
+    an unreadable file or a non-loopback --host without a token (unless --insecure-no-token)."""
+    import os
+    import stat
+    import sys
+
+    token = None
+    if args.token_file:
+        token = read_token_file(args.token_file)
+        if os.stat(args.token_file).st_mode & (stat.S_IRGRP | stat.S_IROTH):
+            print(f"warning: token file {args.token_file} is readable by group/others (chmod 600)", file=sys.stderr)
+    if not is_loopback(args.host) and token is None and not args.insecure_no_token:
+        raise ValueError(f"refusing to bind {args.host} without --token-file (use an SSH tunnel to 127.0.0.1, "
+                         "or pass --insecure-no-token)")
+    return token
+
+
+def service_limits(args) -> dict:
+    """The service-config fields the shared options set."""
+    return dict(max_request_bytes=int(args.max_request_mb * 2**20), max_concurrency=args.max_concurrency,
+                max_queue=args.max_queue, backend_timeout_s=args.backend_timeout,
+                queue_timeout_s=args.queue_timeout, body_timeout_s=args.body_timeout)
+
+
+def run_service(app, args, what: str, token: str | None) -> None:
+    """Announces the service on stderr and runs it with uvicorn (blocks)."""
+    import sys
+
+    import uvicorn
+
+    print(f"serving {what} on http://{args.host}:{args.port} {'with' if token else 'without'} bearer token",
+          file=sys.stderr)
+    uvicorn.run(app, host=args.host, port=args.port, log_level="info", access_log=False, lifespan="off")

@@ -50,7 +50,7 @@ from systems.perception.instances import (RasterizeConfig, SegmentInstance, labe
                                           mask_to_json, rasterize_instances)
 from systems.perception.label_vocabulary import LabelMapper, LabelMapperConfig
 from systems.perception.segmentation import SegmentationResult
-from systems.remote_http import RetryingClient, ServiceGuard, ascii_text
+from systems.remote_http import ClientOwner, RetryingClient, ServiceGuard, ascii_text
 from systems.types import RgbdFrame
 
 SERVICE_VERSION = "1.0"
@@ -245,7 +245,7 @@ def decode_response(doc, max_instances: int) -> tuple[list[SegmentInstance], dic
 # ==================================================================================== client
 
 
-class RemoteSegmenter:
+class RemoteSegmenter(ClientOwner):
     """The `remote` segmenter: a client of the segmenter service (module doc).
 
     Thread-safe (one pooled httpx client); ``close()`` or use it as a context manager.
@@ -264,15 +264,6 @@ class RemoteSegmenter:
         self._http = RetryingClient(cfg, name="remote segmenter", error_cls=SegmenterError)
         self.base_url = self._http.base_url
         self._server = {"backend": "unknown", "is_simulated": False}
-
-    def close(self) -> None:
-        self._http.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     def health(self) -> dict:
         doc = self._http.get_json("/health")
@@ -388,17 +379,8 @@ def create_app(backend, config: SegmenterServiceConfig | None = None):
                 "image_size": [int(h), int(w)], "backend": backend_name, "is_simulated": simulated,
                 "wall_time_s": time.perf_counter() - t0, "version": SERVICE_VERSION}
 
-    @app.get("/health")
-    async def health(request: Request):
-        denied = st.check_auth(request)
-        if denied is not None:
-            return denied
-        return {"status": "ok", "api": API_NAME, "version": SERVICE_VERSION, "backend": backend_name,
-                "is_simulated": simulated, "needs_labels": needs_labels, "needs_depth": needs_depth,
-                "max_request_bytes": cfg.max_request_bytes, "max_side": cfg.max_side,
-                "max_concurrency": cfg.max_concurrency, "max_queue": cfg.max_queue,
-                "backend_timeout_s": cfg.backend_timeout_s, "in_flight": st.admitted,
-                "counters": dict(st.counters)}
+    st.add_health(app, api=API_NAME, version=SERVICE_VERSION, is_simulated=simulated, needs_labels=needs_labels,
+                  needs_depth=needs_depth, max_side=cfg.max_side)
 
     @app.post("/segment")
     async def segment(request: Request):

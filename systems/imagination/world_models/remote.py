@@ -32,7 +32,7 @@ import threading
 import time
 
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
-from systems.remote_http import ServerThread, RetryingClient, ServiceGuard, read_token_file  # noqa: F401 - re-exported
+from systems.remote_http import ClientOwner, RetryingClient, ServerThread, ServiceGuard, read_token_file  # noqa: F401 - re-exported
 from systems.remote_http import ascii_text as _ascii
 
 SERVICE_VERSION = "1.0"
@@ -97,7 +97,7 @@ class ServiceConfig:
 # ==================================================================================== client
 
 
-class RemoteWorldModel:
+class RemoteWorldModel(ClientOwner):
     """The `remote` backend: a client of the world-model service (FlashWorld's request format).
 
     ``RemoteWorldModel(config)``; thread-safe (one pooled httpx client); ``close()`` or use it as a
@@ -126,15 +126,6 @@ class RemoteWorldModel:
     def is_oracle(self) -> bool:
         """The server backend's oracle flag, as last reported (False until a reply says otherwise)."""
         return self._is_oracle
-
-    def close(self) -> None:
-        self._http.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
     # ---- API
     def health(self) -> dict:
@@ -251,17 +242,8 @@ def create_app(backend, config: ServiceConfig | None = None):
                    "X-World-Model-Frame": "What_opengl"}
         return data, headers
 
-    @app.get("/health")
-    async def health(request: Request):
-        denied = st.check_auth(request)
-        if denied is not None:
-            return denied
-        return {"status": "ok", "api": API_NAME, "version": SERVICE_VERSION, "backend": backend_name,
-                "is_oracle": backend_oracle, "response_frame": "What_opengl",
-                "max_request_bytes": cfg.max_request_bytes, "max_cameras": cfg.max_cameras,
-                "max_concurrency": cfg.max_concurrency, "max_queue": cfg.max_queue,
-                "backend_timeout_s": cfg.backend_timeout_s, "in_flight": st.admitted,
-                "counters": dict(st.counters)}
+    st.add_health(app, api=API_NAME, version=SERVICE_VERSION, is_oracle=backend_oracle,
+                  response_frame="What_opengl", max_cameras=cfg.max_cameras)
 
     @app.post("/imagine")
     async def imagine(request: Request):
