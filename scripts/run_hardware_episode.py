@@ -24,6 +24,13 @@ ground-truth pose (``--resume-from``). The result's "watchdog" block gives the w
 times from the kill to the Go2 link's state_timeout fault and its StopMove, to the in-diagram
 SafetyFilter's sensor_timeout, and from the restart to fresh state, to the first frame and to
 the first Move after it.
+
+Segmenter (issue 18): ``--segmenter remote`` puts the hardware station's segmentation stage on
+the remote segmenter: with ``--segmenter-url`` a running scripts/serve_segmenter.py, else an
+in-process service on 127.0.0.1 with the simulated ground-truth backend (the emulator's labels
+sent along, ``send_labels``: simulation only). The result gains "segmentation" (the stage's
+status: completed, failed, timeouts, latency) and the mapper's faults show whether any frame
+reached the mapper without a label image of its depth's shape (``mapper.label_shape_mismatch``).
 """
 
 from __future__ import annotations
@@ -113,6 +120,25 @@ def wait_for(pred, timeout: float) -> bool:
     return False
 
 
+def remote_segmenter_spec(url: str):
+    """(SegmenterSpec for the remote segmenter, the in-process server or None). Without ``url``: a
+    service on 127.0.0.1 serving the simulated ground-truth segmenter (labels sent along)."""
+    from systems.perception.instances import RasterizeConfig
+    from systems.perception.remote_segmenter import (RemoteSegmenterConfig, SimulatedInstanceBackend,
+                                                     create_app)
+    from systems.perception.segmentation import GroundTruthSegmenter
+    from systems.perception.segmenters import SegmenterSpec
+    from systems.remote_http import ServerThread
+
+    server = None
+    if not url:
+        server = ServerThread(create_app(SimulatedInstanceBackend(GroundTruthSegmenter()))).__enter__()
+        url = server.base_url
+    remote = RemoteSegmenterConfig(base_url=url, send_labels=server is not None,
+                                   rasterize=RasterizeConfig(min_score=0.0))
+    return SegmenterSpec(kind="remote", remote=remote), server
+
+
 def run_hardware_episode(args) -> dict:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
@@ -144,9 +170,11 @@ def run_hardware_episode(args) -> dict:
 
     init_dds(args.domain, "lo")
     emu = start_emulator(args.scenario, args.domain, gt_path, args.resolution, emu_log)
-    station = recorder = None
+    station = recorder = seg_server = None
     try:
         cfg = HardwareStationConfig(go2=Go2SdkConfig(domain_id=args.domain))
+        if getattr(args, "segmenter", "none") == "remote":
+            cfg.segmenter, seg_server = remote_segmenter_spec(getattr(args, "segmenter_url", ""))
         builder = DiagramBuilder()
         station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, hardware=True, config=cfg))
         nav_cfg = navigator_config_for_variant(args.variant, args.seed, world_model=args.world_model,
@@ -232,6 +260,10 @@ def run_hardware_episode(args) -> dict:
         go2_status = station.GetSubsystemByName("go2").GetOutputPort("go2_status").Eval(
             station.GetSubsystemByName("go2").GetMyContextFromRoot(context))
         safety_status = safety.GetOutputPort("safety_status").Eval(safety_ctx)
+        seg_status = None
+        if station.HasSubsystemNamed("segmentation"):
+            stage = station.GetSubsystemByName("segmentation")
+            seg_status = stage.GetOutputPort("segmentation_status").Eval(stage.GetMyContextFromRoot(context))
         CloseHardwareStation(station)
         station = None
         time.sleep(0.3)  # a few more state samples: the robot at rest after StopMove
@@ -249,6 +281,14 @@ def run_hardware_episode(args) -> dict:
         out["odom_vs_gt_final_m"] = float(np.linalg.norm(np.asarray(odom_xy[-1]) - xy[-1]))
         out["emulator_segments"] = len(log["segments"])
         _add_navigator_stats(out, nav, context)
+        if seg_status is not None:
+            out["segmentation"] = dict(segmenter=seg_status.segmenter, submitted=seg_status.submitted,
+                                       completed=seg_status.completed, failed=seg_status.failed,
+                                       timeouts=seg_status.timeouts, stale_outputs=seg_status.stale_outputs,
+                                       latency_median_s=float(np.median(seg_status.latencies_s))
+                                       if seg_status.latencies_s else None,
+                                       latency_max_s=seg_status.latency_max_s, faults=dict(seg_status.faults),
+                                       last_error=seg_status.last_error)
         if recorder is not None:
             recorder.close({k: out.get(k) for k in ("outcome", "steps", "decisions", "spl", "sim_time_s")})
             out["recording"] = recorder.summary()
@@ -289,6 +329,8 @@ def run_hardware_episode(args) -> dict:
                 CloseHardwareStation(station)
             except Exception:  # noqa: BLE001
                 pass
+        if seg_server is not None:
+            seg_server.__exit__(None, None, None)
         if emu.poll() is None:
             emu.send_signal(signal.SIGTERM)
             try:
@@ -333,6 +375,10 @@ def main(argv=None) -> int:
     ap.add_argument("--record-data", default="", metavar="FILE", help="record frames, poses, commands (systems/robot/recording.py)")
     ap.add_argument("--work-dir", default="", help="emulator ground truth + log here (default: a temp dir)")
     ap.add_argument("--out", default="", metavar="RESULT.json")
+    ap.add_argument("--segmenter", default="none", choices=["none", "remote"],
+                    help="none: the emulator's labels as they come; remote: the remote segmenter (issue 18)")
+    ap.add_argument("--segmenter-url", default="", help="--segmenter remote: a running serve_segmenter.py "
+                    "(default: an in-process simulated ground-truth service on 127.0.0.1)")
     args = ap.parse_args(argv)
     if args.max_steps <= 0:
         ap.error(f"--max-steps must be > 0 (got {args.max_steps})")

@@ -45,3 +45,24 @@ def test_kill_and_restart_emulator_mid_episode(tmp_path):
     last_old = [s for s in log["samples"] if s["segment"] == seg[0]][-1]
     first_new = [s for s in log["samples"] if s["segment"] == seg[1]][0]
     assert abs(first_new["xy"][0] - last_old["xy"][0]) + abs(first_new["xy"][1] - last_old["xy"][1]) < 1e-6
+
+
+def test_emulated_episode_with_the_remote_segmenter(tmp_path):
+    """Issue 18 acceptance: the DDS emulator episode with the remote segmenter (the simulated
+    ground-truth backend behind the service) succeeds on cat_behind_sofa, every frame's labels
+    come through the service, and the mapper reports no label_shape_mismatch (~35 s, real time)."""
+    pytest.importorskip("unitree_sdk2py")
+    pytest.importorskip("cyclonedds")
+    pytest.importorskip("pyrealsense2")
+    pytest.importorskip("fastapi")
+    domain = 230 + os.getpid() % 20  # clear of the test above and of tests/test_hardware_station.py
+    out_json = tmp_path / "r.json"
+    out = subprocess.run([sys.executable, str(ROOT / "scripts/run_hardware_episode.py"), "--domain", str(domain),
+                          "--segmenter", "remote", "--work-dir", str(tmp_path), "--out", str(out_json)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out_json.read_text())["hardware"]
+    assert r["outcome"] == "success", r.get("message")
+    seg = r["segmentation"]
+    assert seg["segmenter"] == "remote" and seg["completed"] >= 20 and seg["failed"] == 0 and seg["timeouts"] == 0
+    assert r["faults"].get("mapper.label_shape_mismatch", 0) == 0 and r["faults"].get("mapper.segmenter_error", 0) == 0
