@@ -193,7 +193,8 @@ def run_hardware_episode(args) -> dict:
                 velocity_command=nav["mux"].GetOutputPort("velocity_command"),
                 metadata=dict(scenario=scenario.name, scenario_file=str(args.scenario), target=scenario.target,
                               instruction=scenario.instruction, variant=args.variant, world_model=args.world_model,
-                              seed=args.seed, latency=args.latency, wait=True, segmenter="ground_truth",
+                              seed=args.seed, latency=args.latency, wait=True,
+                              segmenter="remote" if args.segmenter == "remote" else "ground_truth",
                               resolution=args.resolution, station="hardware (DDS emulator)"))
         diagram = builder.Build()
         link = station.GetSubsystemByName("go2").link

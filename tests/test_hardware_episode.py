@@ -55,7 +55,7 @@ def test_emulated_episode_with_the_remote_segmenter(tmp_path):
     pytest.importorskip("cyclonedds")
     pytest.importorskip("pyrealsense2")
     pytest.importorskip("fastapi")
-    domain = 230 + os.getpid() % 20  # clear of the test above and of tests/test_hardware_station.py
+    domain = 190 + os.getpid() % 10  # clear of the test above (200..229) and of test_hardware_station.py (40..189); DDS ids stop at 232
     out_json = tmp_path / "r.json"
     out = subprocess.run([sys.executable, str(ROOT / "scripts/run_hardware_episode.py"), "--domain", str(domain),
                           "--segmenter", "remote", "--work-dir", str(tmp_path), "--out", str(out_json)],

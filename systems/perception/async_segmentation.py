@@ -104,7 +104,7 @@ def _collect(st: SegmentationState, now: float, cfg: AsyncSegmentationConfig) ->
         return st
     if job.abandoned:  # its slot is free again; the late answer is dropped
         return dataclasses.replace(st, job=None)
-    exc = job.future.exception()
+    exc = concurrent.futures.CancelledError("cancelled") if job.future.cancelled() else job.future.exception()
     labelled = st.labelled
     if exc is not None:
         status = dataclasses.replace(status, failed=status.failed + 1, faults=_bump(status.faults, "segmenter_exception"),
