@@ -608,3 +608,27 @@ def test_serve_script_refuses_unsafe_setups_and_builds_backends(tmp_path, capsys
     assert type(mod.make_backend(args, None)).__name__ == "FakeOpenVocabBackend"
     b = mod.make_backend(mod.build_parser().parse_args(["--backend", "noisy", "--seed", "2"]), "spurious_rate: 0.0\n")
     assert b.needs_labels and b.segmenter.config.spurious_rate == 0.0
+
+
+def test_station_segmenter_loads_from_yaml():
+    from pydrake.common.yaml import yaml_load_typed
+
+    from diagrams.hardware_station import HardwareStationConfig
+    from systems.perception.segmenters import make_segmenter_from_spec
+
+    cfg = yaml_load_typed(schema=HardwareStationConfig, data="""
+segmenter:
+  kind: remote
+  remote:
+    base_url: http://127.0.0.1:9
+    prompts: [chair, couch]
+    rasterize: {min_score: 0.5}
+    labels: {min_similarity: 0.9, extra_phrases: {sofa: [davenport]}}
+  stage: {timeout_s: 0.5}
+""")
+    seg = make_segmenter_from_spec(cfg.segmenter)
+    try:
+        assert seg.base_url == "http://127.0.0.1:9" and seg.label_mapper("davenport").category == "sofa"
+        assert cfg.segmenter.stage.timeout_s == 0.5 and cfg.segmenter.remote.rasterize.min_score == 0.5
+    finally:
+        seg.close()
