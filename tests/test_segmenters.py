@@ -632,3 +632,21 @@ segmenter:
         assert cfg.segmenter.stage.timeout_s == 0.5 and cfg.segmenter.remote.rasterize.min_score == 0.5
     finally:
         seg.close()
+
+
+def test_a_users_torchscript_model_served_remotely(tmp_path):
+    """Item 1 + 2 together: the TorchScript segmenter behind the service, a real client in front."""
+    from systems.perception.remote_segmenter import SegmenterInstanceBackend
+    from systems.perception.torchscript_segmenter import TorchScriptSegmenter, TorchScriptSegmenterConfig
+
+    path = tmp_path / "seg.pt"
+    torch.jit.save(torch.jit.script(_ColourNet()), str(path),
+                   _extra_files={"class_names.json": json.dumps(["background", "armchair", "potted plant"])})
+    backend = SegmenterInstanceBackend(TorchScriptSegmenter(TorchScriptSegmenterConfig(model_path=str(path))))
+    assert not backend.needs_labels and backend.name == "torchscript"
+    frame = _colour_frame()
+    with ServerThread(create_app(backend)) as srv:
+        with RemoteSegmenter(RemoteSegmenterConfig(base_url=srv.base_url)) as seg:
+            labels = seg.segment(frame).labels
+    assert (labels[:, :20] == categories.id_of("chair")).all() and (labels[:, 40:] == categories.id_of("plant")).all()
+    assert (labels[:, 20:40] == 0).all()
