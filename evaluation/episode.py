@@ -354,6 +354,7 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     # Unverified target glimpses chased (decisions) and given up.
     out["glimpses"] = {"decisions": int(getattr(status, "glimpse_decisions", 0)),
                        "rejected": int(getattr(status, "glimpses_rejected", 0))}
+    out["looks"] = int(getattr(status, "looks", 0))
     faults = {}
     for k, v in dict(getattr(stats, "faults", {})).items():
         if v:

@@ -24,7 +24,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-OVERRIDE_PREFIXES = ("vm.", "nav.", "sel.", "prog.", "plan.", "_variant")
+OVERRIDE_PREFIXES = ("vm.", "nav.", "sel.", "prog.", "look.", "plan.", "_variant")
 
 
 def navigator_config_of(overrides: dict):
@@ -36,13 +36,14 @@ def navigator_config_of(overrides: dict):
     bad = [k for k in overrides if not k.startswith(OVERRIDE_PREFIXES)]
     if bad:
         raise ValueError(f"unknown override(s) {', '.join(map(repr, bad))}: expected vm.NAME, nav.NAME, sel.NAME, "
-                         "prog.NAME, plan.NAME or _variant")
+                         "prog.NAME, look.NAME, plan.NAME or _variant")
     variant = overrides.pop("_variant", "no_imagination")
     nav = navigator_config_for_variant(variant)
     vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
     prog = dataclasses.replace(nav.navigator.progress, **{k[5:]: v for k, v in overrides.items() if k.startswith("prog.")})
     sel = dataclasses.replace(nav.navigator.selector, **{k[4:]: v for k, v in overrides.items() if k.startswith("sel.")})
-    npar = dataclasses.replace(nav.navigator, progress=prog, selector=sel,
+    look = dataclasses.replace(nav.navigator.look, **{k[5:]: v for k, v in overrides.items() if k.startswith("look.")})
+    npar = dataclasses.replace(nav.navigator, progress=prog, selector=sel, look=look,
                                **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
     plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
     return variant, dataclasses.replace(nav, value_map=vm, navigator=npar, planner=plan)

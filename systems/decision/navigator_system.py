@@ -24,6 +24,7 @@ from systems.control.local_planner import PlannerStatus
 from systems.control.planner_config import NavigationGoal
 from systems.decision.favm import FavmParams, FavmResult, FusedPrimitives, compute_favm
 from systems.decision.language_prior import LanguagePrior
+from systems.decision.look import LookParams, look_turn
 from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
 from systems.decision.value_map import (ObservationValueMap, ValueMapParams, bin_landmarks,
                                         imagined_candidates, make_candidates, observation_value_map, reachable_mask,
@@ -310,6 +311,10 @@ class NavigatorParams:
     # The progress monitor (issue 14): blacklists goals that are not approached and runs a
     # recovery (turn, back off) when the robot is stuck; serves every policy.
     progress: ProgressParams = dataclasses.field(default_factory=ProgressParams)
+    # Arrival look (issue 14, calibration occlusion 5100-5199): on reaching an exploration
+    # waypoint, turn in place towards the unknown side of the frontiers nearby when it lies outside
+    # the camera's view (systems/decision/look.py). Every policy but random.
+    look: LookParams = dataclasses.field(default_factory=LookParams)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -339,6 +344,9 @@ class NavigatorState:
     glimpse_decisions: int = 0  # decisions spent on it so far
     rejected_glimpses: tuple = ()  # centroids of glimpses given up (bounded)
     glimpse_decisions_total: int = 0  # decisions spent chasing glimpses (counted in the status)
+    look_remaining: int = 0  # decisions left of the arrival look (systems.decision.look)
+    look_sign: float = 1.0  # its turn direction (+1 counter-clockwise)
+    looks: int = 0  # arrival looks started (counted in the status)
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state on every update. navigator_step is functional
@@ -370,6 +378,7 @@ class NavigatorStatus:
     dwells: int = 0
     glimpse_decisions: int = 0  # decisions spent chasing an unverified target glimpse
     glimpses_rejected: int = 0  # glimpses given up without a verification
+    looks: int = 0  # arrival looks (turns towards a reached frontier's unknown side)
 
 
 def glimpse_points(detections, rejected=(), reject_radius: float = 0.75) -> np.ndarray | None:
@@ -446,6 +455,11 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         st.spin_remaining -= 1
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
     st.spin_remaining = 0
+    if st.look_remaining > 0 and targets is None and turn_ok:
+        st.look_remaining -= 1
+        st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
+        return st, st.last_goal, st.look_sign
+    st.look_remaining = 0
     # Progress monitor: blacklist a goal that is not approached; turn / back off when stuck.
     prev_goal = st.last_goal.xy if st.last_goal is not None and not st.last_goal.stop else None
     st.progress, verdict = update_progress(
@@ -472,6 +486,16 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     if prev.goal_kind == "explore" and prev.goal_xy is not None and \
             np.linalg.norm(prev.goal_xy - vm.robot_xy) <= params.selector.reach_radius:
         st.reached_goals = (st.reached_goals + (tuple(float(v) for v in prev.goal_xy),))[-params.max_reached_goals:]
+        looks = targets is None and turn_ok and params.policy != "random"
+        dyaw = look_turn(vm.occupancy, vm.robot_xy, vm.robot_yaw, params.look) if looks else 0.0
+        if dyaw != 0.0:
+            # Turn towards the unknown side of the frontier just reached (this decision and
+            # look_remaining more), then decide again from what the camera saw.
+            n = max(1, round(abs(dyaw) / (params.spin_rate * params.decision_period)))
+            st.look_remaining, st.look_sign, st.looks = n - 1, math.copysign(1.0, dyaw), st.looks + 1
+            st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
+            st.selector = dataclasses.replace(st.selector, goal_kind="look", goal_xy=None)
+            return st, st.last_goal, st.look_sign
     excluded = np.zeros(len(cand.xy), bool)
     if st.reached_goals and len(cand.xy):
         rg = np.asarray(st.reached_goals, float)
@@ -597,7 +621,8 @@ class WaypointSelectorSystem(LeafSystem):
         self._planner = self.DeclareAbstractInputPort("planner_status", AbstractValue.Make(PlannerStatus()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(NavigatorState()))
         self._goal = self.DeclareAbstractState(AbstractValue.Make(NavigationGoal()))
-        self._spin = self.DeclareAbstractState(AbstractValue.Make(False))
+        # The turn in place: 0.0 none, +1.0 / -1.0 counter-clockwise / clockwise at spin_rate.
+        self._spin = self.DeclareAbstractState(AbstractValue.Make(0.0))
         self.DeclarePeriodicUnrestrictedUpdateEvent(params.decision_period, params.decision_offset_s, self._update)
         self.DeclareAbstractOutputPort("goal", lambda: AbstractValue.Make(NavigationGoal()),
                                        lambda c, o: o.set_value(c.get_abstract_state(int(self._goal)).get_value()),
@@ -623,11 +648,11 @@ class WaypointSelectorSystem(LeafSystem):
         new.favm_faults = count_favm_fault(new.favm_faults, favm)
         state.get_mutable_abstract_state(int(self._state)).set_value(new)
         state.get_mutable_abstract_state(int(self._goal)).set_value(goal)
-        state.get_mutable_abstract_state(int(self._spin)).set_value(spin)
+        state.get_mutable_abstract_state(int(self._spin)).set_value(float(spin))
 
     def _calc_spin(self, context: Context, output) -> None:
         spin = context.get_abstract_state(int(self._spin)).get_value()
-        output.SetFromVector([0.0, 0.0, self._params.spin_rate if spin else 0.0])
+        output.SetFromVector([0.0, 0.0, self._params.spin_rate * float(spin)])
 
     def _calc_status(self, context: Context, output: AbstractValue) -> None:
         st = context.get_abstract_state(int(self._state)).get_value()
@@ -642,7 +667,8 @@ class WaypointSelectorSystem(LeafSystem):
             pose_faults=st.pose_faults, hold_decisions=st.hold_decisions,
             held_time_s=st.hold_decisions * self._params.decision_period,
             blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells,
-            glimpse_decisions=st.glimpse_decisions_total, glimpses_rejected=len(st.rejected_glimpses)))
+            glimpse_decisions=st.glimpse_decisions_total, glimpses_rejected=len(st.rejected_glimpses),
+            looks=st.looks))
 
 
 class CommandMux(LeafSystem):
