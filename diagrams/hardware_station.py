@@ -11,12 +11,19 @@ Inside (reach them with GetSubsystemByName): "safety" (systems/safety.SafetyFilt
 ``go2_status`` port and ``.link``: the SDK link, the sender-thread watchdog's faults), "camera"
 (systems/realsense_source.RealSenseSource). Run the Simulator at real-time rate 1.
 Call :func:`CloseHardwareStation` (ends in StopMove) when done.
+
+The navigator on this station runs imagination in the non-blocking ``threaded`` mode
+(:func:`hardware_navigator_config`): a trigger hands the world-model job to an executor off the
+Drake loop and stores only its id, so a remote FlashWorld taking seconds never stalls the loop
+and never trips the Go2 link's 0.3 s command watchdog (systems/imagination/async_imagination.py).
 """
 
 import dataclasses
 import math
 
 from pydrake.systems.framework import Diagram, DiagramBuilder
+
+from diagrams.navigator import NavigatorConfig
 
 from models.go2.params import load_go2_params
 from scenes.scenario import Scenario
@@ -32,6 +39,19 @@ class HardwareStationConfig:
     safety: SafetyConfig = dataclasses.field(default_factory=SafetyConfig)  # clamp + watchdog
     go2_params_file: str = ""  # go2.yaml to load; "" = models/go2/go2.yaml
     odom_at_start: bool = True  # the odometry origin is the scenario's start pose (world_from_odom)
+
+
+# AsyncImagination mode on the robot: non-blocking (the job runs off the Drake loop, by job id).
+HARDWARE_IMAGINATION_MODE = "threaded"
+
+
+def hardware_navigator_config(config: NavigatorConfig) -> NavigatorConfig:
+    """``config`` for the navigator on the hardware station: imagination in the non-blocking
+    threaded mode (the simulated station keeps the reproducible ``sim_time`` default). ``wait``
+    is kept: with it the robot holds still while a job is in flight, but the loop keeps sending
+    commands either way."""
+    return dataclasses.replace(config, imagination=dataclasses.replace(config.imagination,
+                                                                       mode=HARDWARE_IMAGINATION_MODE))
 
 
 def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None = None,

@@ -62,12 +62,16 @@ def make_task(target: str | None, instruction: str | None) -> NavigationTask:
 
 def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: NavigatorConfig,
                  go2: Go2Params | None = None, segmenter=None, name: str = "navigator", world_model=None,
-                 scenario=None):
+                 scenario=None, *, world_model_factory=None, imagination_executor=None):
     """Adds the navigator's systems to `builder`; returns a dict of them. Connect the station with
     ConnectNavigator (or use MakeNavigatorDiagram for a self-contained sub-diagram).
 
     `world_model`: a WorldModel instance, or None to build `config.world_model` from the registry;
-    `scenario` is needed only by the simulation-only oracle world models (upper bounds)."""
+    `scenario` is needed only by the simulation-only oracle world models (upper bounds).
+    `world_model_factory`: makes a fresh instance to replace one a hung imagination job still holds
+    (default: the registry's, when `world_model` is None; none for a given instance).
+    `imagination_executor`: runs the jobs of the threaded (non-blocking) imagination mode
+    (default: systems.imagination.async_imagination.ThreadedExecutor; tests pass a fake one)."""
     go2 = go2 or load_go2_params()
     prior = LanguagePrior.load() if config.language_prior == "minilm" else LanguagePrior.uniform()
     landmarks = [h.category_id for h in task.landmark_hints if getattr(h, "category_id", None) is not None]
@@ -107,11 +111,16 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     if config.use_favm:
         if world_model is None:
             from systems.imagination.world_models.registry import make_world_model
-            world_model = make_world_model(config.world_model, None, scenario)
+
+            if world_model_factory is None:
+                def world_model_factory():
+                    return make_world_model(config.world_model, None, scenario)
+            world_model = world_model_factory()
         sampler = builder.AddNamedSystem(f"{name}_occluder_sampler", OccluderSampler(
             dataclasses.replace(config.sampler)))
         imag = builder.AddNamedSystem(f"{name}_imagination", AsyncImagination(
-            world_model, config.imagination, text_prompt=task.raw or task.target_name))
+            world_model, config.imagination, text_prompt=task.raw or task.target_name,
+            world_model_factory=world_model_factory, executor=imagination_executor))
         favm = builder.AddNamedSystem(f"{name}_favm", FavmSystem(config.favm, task.target_id))
         builder.Connect(mapper.GetOutputPort("occupancy"), sampler.GetInputPort("occupancy"))
         builder.Connect(sampler.GetOutputPort("trajectories"), imag.GetInputPort("trajectories"))

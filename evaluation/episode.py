@@ -215,13 +215,16 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
             segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
         elif cfg.segmenter != "ground_truth":
             raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
-        world_model = None
+        world_model = world_model_factory = None
         if nav_cfg.use_favm and cfg.world_model_config is not None:
             from systems.imagination.world_models.registry import make_world_model
-            world_model = make_world_model(nav_cfg.world_model, cfg.world_model_config, world.oracle_scene)
+
+            def world_model_factory():  # also replaces an instance a hung job still holds
+                return make_world_model(nav_cfg.world_model, cfg.world_model_config, world.oracle_scene)
+            world_model = world_model_factory()
             out["world_model_config"] = dataclasses.asdict(cfg.world_model_config)
         nav = AddNavigator(builder, task, nav_cfg, go2, segmenter, name="nav", world_model=world_model,
-                           scenario=world.oracle_scene)
+                           scenario=world.oracle_scene, world_model_factory=world_model_factory)
         rgbd_port, pose_port = station.GetOutputPort("rgbd"), station.GetOutputPort("X_WB")
         if cfg.faults:
             from systems.sim.fault_injection import PoseFaultInjector, RgbdFaultInjector, parse_fault

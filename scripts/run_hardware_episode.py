@@ -117,7 +117,7 @@ def run_hardware_episode(args) -> dict:
     from pydrake.systems.analysis import Simulator
     from pydrake.systems.framework import DiagramBuilder
 
-    from diagrams.hardware_station import CloseHardwareStation, HardwareStationConfig
+    from diagrams.hardware_station import CloseHardwareStation, HardwareStationConfig, hardware_navigator_config
     from diagrams.navigator import AddNavigator, ConnectNavigator, make_task
     from diagrams.station import MakeNavigationStation
     from evaluation.episode import _add_navigator_stats, navigator_config_for_variant
@@ -149,8 +149,9 @@ def run_hardware_episode(args) -> dict:
         cfg = HardwareStationConfig(go2=Go2SdkConfig(domain_id=args.domain))
         builder = DiagramBuilder()
         station = builder.AddNamedSystem("station", MakeNavigationStation(scenario, hardware=True, config=cfg))
-        nav_cfg = navigator_config_for_variant(args.variant, args.seed, world_model=args.world_model,
-                                               latency=args.latency, wait=True)
+        # Imagination in the hardware station's non-blocking mode (threaded: the job runs off the loop).
+        nav_cfg = hardware_navigator_config(navigator_config_for_variant(
+            args.variant, args.seed, world_model=args.world_model, latency=args.latency, wait=True))
         task = make_task(scenario.target, scenario.instruction)
         nav = AddNavigator(builder, task, nav_cfg, go2, None, name="nav", scenario=scenario)
         ConnectNavigator(builder, nav, rgbd=station.GetOutputPort("rgbd"), X_WB=station.GetOutputPort("X_WB"),
@@ -321,7 +322,9 @@ def main(argv=None) -> int:
     ap.add_argument("--scenario", default=DEFAULT_SCENARIO)
     ap.add_argument("--variant", default="no_imagination", choices=list(NAVIGATOR_VARIANTS))
     ap.add_argument("--world-model", default="layout", choices=list(WORLD_MODELS))
-    ap.add_argument("--latency", default="measured", help="imagination latency: measured | fixed:SECONDS")
+    ap.add_argument("--latency", default="measured",
+                    help="imagination latency of --compare-sim's simulation run (measured | fixed:SECONDS); the "
+                         "hardware station's imagination is non-blocking (threaded): its latency is the job's wall time")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--domain", type=int, default=42, help="DDS domain id (the real Go2 uses 0)")
     ap.add_argument("--resolution", default="320x240", help="emulated camera WxH (run_episode's default)")

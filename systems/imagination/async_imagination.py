@@ -19,18 +19,33 @@ Execution modes:
     that truly hangs. With `wait` the robot holds still until the result is in (the paper's
     simulation protocol; the wait ratio measures it); without, it keeps executing its previous
     waypoint (the real-robot protocol).
-  - `threaded` (hardware): a worker thread runs the backend while control continues; a result
-    arrives when ready; a job past its deadline is abandoned and counted.
+  - `threaded` (the hardware station's mode, non-blocking): the update event never runs the
+    backend. A trigger submits the job to an :class:`ImaginationExecutor` and stores only the
+    job's integer id in the Context; each later update polls the executor by that id and hands a
+    finished result over into the Context's state (the latest future). A job past `deadline_s`
+    (sim time since the trigger, or the executor's clock since submission) is abandoned: counted
+    in ``ImaginationStatus.abandoned`` and ``faults["deadline_abandoned"]``, and its world-model
+    instance is retired (:class:`WorldModelPool`), so a job left running never shares an
+    instance with a later one. The default executor (:class:`ThreadedExecutor`) runs each job on
+    its own daemon thread, so a hung job does not queue the next one either.
 
-All state is in the Context (abstract state). A backend exception, timeout, NaN or rejected
-alignment never stops control: the last valid future stays published (subject to the FAVM's
-validity age) and the fault is counted.
+All state is in the Context (abstract state): no Future or thread handle, so a Context clone
+taken while a job is in flight works, and both copies collect the same result by its job id.
+The executor and the world-model pool are execution resources owned by the System (like a
+driver's connection); the executor keeps each finished result for a while (``keep_finished``)
+so that clones can collect it. A backend exception, timeout, NaN or rejected alignment never
+stops control: the last valid future stays published (subject to the FAVM's validity age) and
+the fault is counted.
 """
 
+import collections
 import concurrent.futures
 import dataclasses
+import itertools
 import math
+import threading
 import time
+from typing import Callable, Protocol
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -50,7 +65,7 @@ SELECTIONS = ("all", "n1", "n5")
 
 @dataclasses.dataclass(kw_only=True)
 class AsyncImaginationParams:
-    mode: str = "sim_time"  # sim_time | threaded
+    mode: str = "sim_time"  # sim_time (simulation, reproducible) | threaded (hardware, non-blocking)
     latency: str = "modelled"  # sim_time mode: modelled | flashworld | fixed | measured (systems/imagination/latency.py)
     fixed_latency_per_trajectory_s: float = 3.0  # s per trajectory with latency = fixed (FlashWorld N=1)
     wait: bool = True  # hold the robot while a job is in flight (sim protocol); False = keep executing
@@ -62,7 +77,9 @@ class AsyncImaginationParams:
     low_progress_cells: int = 400  # explored cells gained within the window below this = low progress
     refresh_interval_s: float = 30.0  # s, trigger anyway after this long
     min_interval_s: float = 10.0  # s from the end of one job to the next trigger
-    deadline_s: float = 20.0  # s: a job whose latency (sim_time: modelled, in sim time; threaded: wall) exceeds this is abandoned
+    # s: a job whose latency (sim_time: modelled, in sim time; threaded: sim time since the trigger or
+    # the executor's clock since submission, whichever is first) exceeds this is abandoned
+    deadline_s: float = 20.0
     # s of host wall time, sim_time mode: a backend still running after this is deemed hung, abandoned and
     # counted ("backend_hung"); far above any real job, so machine load never changes an outcome
     hang_guard_wall_s: float = 600.0
@@ -83,6 +100,8 @@ class ImaginationStatus:
     modelled_wait_s: float = 0.0
     faults: dict = dataclasses.field(default_factory=dict)  # kind -> count
     in_flight: bool = False
+    job_id: int = -1  # threaded mode: the executor's id of the job in flight (-1: none)
+    abandoned: int = 0  # jobs abandoned past their deadline (threaded mode: left running, instance retired)
     waiting: bool = False
     last_reason: str = ""
     futures_accepted: int = 0
@@ -94,10 +113,11 @@ class ImaginationStatus:
 @dataclasses.dataclass(kw_only=True)
 class _Job:
     started: float  # sim time of the trigger
-    available_at: float  # sim time the result is published (sim_time mode)
-    result: object = None  # ImaginationResult (sim_time) or concurrent Future (threaded)
+    available_at: float  # sim time the result is published (sim_time mode; inf in threaded mode)
+    result: object = None  # sim_time mode: the ImaginationResult computed at the trigger; threaded: None
     trajectories: list = dataclasses.field(default_factory=list)
-    wall_start: float = 0.0
+    job_id: int = -1  # threaded mode: the executor's job id (the result is collected by it)
+    wall_start: float = 0.0  # threaded mode: the executor's clock at submission
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -110,6 +130,156 @@ class _State:
     occluders_xy: tuple = ()  # centres of the occluders imagined so far (bounded)
     explored_history: tuple = ()  # ((time, explored cells), ...)
     detections_seen: int = 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution resources of the threaded mode (owned by the System, never in the Context).
+
+class WorldModelPool:
+    """The world-model instances imagination jobs run on, one job per instance at a time.
+
+    ``acquire`` hands out an idle instance, else a fresh one from ``factory`` (None: no instance,
+    the caller counts it); ``release`` returns an instance whose job finished; ``retire`` drops the
+    instance of an abandoned job for good: a job that is still running (hung) therefore never
+    shares its instance with a later job. Thread-safe.
+    """
+
+    def __init__(self, world_model, factory: Callable[[], object] | None = None):
+        self._lock = threading.Lock()
+        self._idle = [] if world_model is None else [world_model]
+        self._factory = factory
+        self.created = 0 if world_model is None else 1  # instances made so far (tests, diagnostics)
+        self.retired = 0
+
+    @property
+    def has_factory(self) -> bool:
+        return self._factory is not None
+
+    def acquire(self):
+        with self._lock:
+            if self._idle:
+                return self._idle.pop()
+            if self._factory is None:
+                return None
+            self.created += 1
+        return self._factory()
+
+    def release(self, world_model) -> None:
+        with self._lock:
+            self._idle.append(world_model)
+
+    def retire(self, world_model) -> None:
+        with self._lock:
+            self.retired += 1
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class JobPoll:
+    """What the executor knows about a job: ``state`` "running" | "done" | "unknown" (never
+    submitted here, abandoned, or dropped from the finished-job cache)."""
+
+    state: str
+    result: object = None  # done: the job's return value (None if it raised)
+    error: str = ""  # done: "Type: message" if the job raised
+    wall_s: float = math.nan  # done: executor-clock seconds from submission to completion
+
+
+class ImaginationExecutor(Protocol):
+    """Runs imagination jobs off the Drake loop; jobs are named by integer ids (the Context holds
+    only the id). ``submit`` returns None when no world-model instance is free."""
+
+    def submit(self, run: Callable[[object], object]) -> int | None: ...
+
+    def poll(self, job_id: int) -> JobPoll: ...
+
+    def abandon(self, job_id: int) -> None: ...
+
+    def clock(self) -> float: ...
+
+
+@dataclasses.dataclass(kw_only=True)
+class _ThreadJob:
+    world_model: object
+    submitted: float
+    done: threading.Event = dataclasses.field(default_factory=threading.Event)
+    result: object = None
+    error: str = ""
+    wall_s: float = math.nan
+    abandoned: bool = False
+
+
+class ThreadedExecutor:
+    """The hardware executor: each job runs ``run(world_model)`` on its own daemon thread (a hung
+    job never queues the next one) with an instance from a :class:`WorldModelPool`. An abandoned
+    job's instance is retired when abandoned, whether or not its thread ever returns. Finished
+    results are kept for the ``keep_finished`` most recent jobs (a cloned Context collects the
+    same result by the same id). ``clock`` is injectable (tests)."""
+
+    def __init__(self, pool: WorldModelPool, clock: Callable[[], float] = time.monotonic, keep_finished: int = 8):
+        self._pool = pool
+        self._clock = clock
+        self._keep = int(keep_finished)
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._jobs: dict[int, _ThreadJob] = {}
+        self._finished: collections.deque = collections.deque()
+
+    @property
+    def pool(self) -> WorldModelPool:
+        return self._pool
+
+    def clock(self) -> float:
+        return self._clock()
+
+    def submit(self, run: Callable[[object], object]) -> int | None:
+        wm = self._pool.acquire()
+        if wm is None:
+            return None
+        with self._lock:
+            job_id = next(self._ids)
+            job = self._jobs[job_id] = _ThreadJob(world_model=wm, submitted=self._clock())
+        threading.Thread(target=self._work, args=(job_id, job, run), name=f"imagination_job_{job_id}",
+                         daemon=True).start()
+        return job_id
+
+    def _work(self, job_id: int, job: _ThreadJob, run) -> None:
+        try:
+            result, error = run(job.world_model), ""
+        except BaseException as e:  # noqa: BLE001 - reported through poll(), never raised in the loop
+            result, error = None, f"{type(e).__name__}: {e}"
+        with self._lock:
+            job.result, job.error, job.wall_s = result, error, self._clock() - job.submitted
+            if not job.abandoned:
+                self._pool.release(job.world_model)
+                self._finished.append(job_id)
+                while len(self._finished) > self._keep:
+                    self._jobs.pop(self._finished.popleft(), None)
+        job.done.set()
+
+    def poll(self, job_id: int) -> JobPoll:
+        with self._lock:
+            job = self._jobs.get(int(job_id))
+            if job is None or job.abandoned:
+                return JobPoll(state="unknown")
+            if not job.done.is_set():
+                return JobPoll(state="running")
+            return JobPoll(state="done", result=job.result, error=job.error, wall_s=job.wall_s)
+
+    def abandon(self, job_id: int) -> None:
+        with self._lock:
+            job = self._jobs.pop(int(job_id), None)
+            if job is None or job.abandoned:
+                return
+            job.abandoned = True
+            if not job.done.is_set():
+                self._pool.retire(job.world_model)  # still running: never handed out again
+            # (a job that finished before it was abandoned already released its instance)
+
+    def wait(self, job_id: int, timeout: float | None = None) -> bool:
+        """Blocks until the job's thread returns (tests and shutdown only; never the Drake loop)."""
+        with self._lock:
+            job = self._jobs.get(int(job_id))
+        return True if job is None else job.done.wait(timeout)
 
 
 def _bump(d: dict, key: str, n: int = 1) -> dict:
@@ -218,23 +388,34 @@ class AsyncImagination(LeafSystem):
     hold (1-vector: 1 while the robot must wait for a result, wait mode only)
     """
 
-    def __init__(self, world_model, params: AsyncImaginationParams, text_prompt: str = ""):
+    def __init__(self, world_model, params: AsyncImaginationParams, text_prompt: str = "", *,
+                 world_model_factory: Callable[[], object] | None = None,
+                 executor: ImaginationExecutor | None = None):
+        """``world_model``: the first instance jobs run on; ``world_model_factory``: makes a fresh
+        one when a hung job's instance was retired (None: imagination stops after a hang, counted
+        as ``no_world_model``). ``executor``: threaded mode only (default: a ThreadedExecutor over
+        the pool; tests inject a fake one with a fake clock)."""
         super().__init__()
         if params.mode not in MODES:
             raise ValueError(f"unknown mode {params.mode!r}; known: {MODES}")
         if params.latency not in LATENCY_MODELS:
             raise ValueError(f"unknown latency model {params.latency!r}; known: {LATENCY_MODELS}")
+        if executor is not None and params.mode != "threaded":
+            raise ValueError(f"an executor runs jobs in threaded mode only (mode is {params.mode!r})")
         # s per trajectory in sim_time mode (None: measured); raises for a backend without a figure
-        self._latency_per_traj = latency_per_trajectory(params.latency, getattr(world_model, "name", ""),
-                                                        params.fixed_latency_per_trajectory_s)
+        self._latency_per_traj = (latency_per_trajectory(params.latency, getattr(world_model, "name", ""),
+                                                         params.fixed_latency_per_trajectory_s)
+                                  if params.mode == "sim_time" else None)
         if params.trajectory_selection not in SELECTIONS:
             raise ValueError(f"unknown trajectory selection {params.trajectory_selection!r}; known: {SELECTIONS}")
-        self._wm = world_model
         self._params = params
         self._prompt = text_prompt
-        # The worker pool is an execution resource (threaded mode), not state: the job handles
-        # live in the Context.
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=1) if params.mode == "threaded" else None
+        # Execution resources, not state (the Context holds only job ids): the world-model
+        # instances, and in threaded mode the executor that runs jobs off the Drake loop.
+        self._wm_pool = WorldModelPool(world_model, world_model_factory)
+        self._executor = None
+        if params.mode == "threaded":
+            self._executor = executor if executor is not None else ThreadedExecutor(self._wm_pool)
         self._rgbd = self.DeclareAbstractInputPort("rgbd", AbstractValue.Make(RgbdFrame()))
         self._X_WB = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._traj = self.DeclareAbstractInputPort("trajectories", AbstractValue.Make(SamplerResult()))
@@ -256,10 +437,44 @@ class AsyncImagination(LeafSystem):
     def _calc_hold(self, context, output) -> None:
         output.SetFromVector([1.0 if self._get(context).status.waiting else 0.0])
 
+    @property
+    def executor(self) -> ImaginationExecutor | None:
+        """The threaded mode's executor (None in sim_time mode)."""
+        return self._executor
+
+    @property
+    def world_model_pool(self) -> WorldModelPool:
+        return self._wm_pool
+
     # -- the job --------------------------------------------------------------------------------
-    def _run_job(self, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int):
-        return imagine_futures(frame, trajectories, self._wm, g_obs, self._params.imagination, seed,
+    def _run_job(self, world_model, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int):
+        return imagine_futures(frame, trajectories, world_model, g_obs, self._params.imagination, seed,
                                text_prompt=self._prompt)
+
+    def _collect(self, st: _State, now: float) -> _State:
+        """Threaded mode: polls the executor for the job in flight; hands a finished result over
+        into the state, or abandons a job past its deadline (counted)."""
+        p, job = self._params, st.job
+        poll = self._executor.poll(job.job_id)
+        if poll.state == "done":
+            if poll.error:
+                st = dataclasses.replace(st, status=dataclasses.replace(
+                    st.status, faults=_bump(st.status.faults, "backend_exception"), last_reason=poll.error))
+            wall = poll.wall_s if math.isfinite(poll.wall_s) else self._executor.clock() - job.wall_start
+            return _publish(st, poll.result, dataclasses.replace(job, available_at=job.started + wall), now)
+        if poll.state != "running":  # the executor no longer knows the job: it ends, counted
+            return dataclasses.replace(st, job=None, last_done_time=now, status=dataclasses.replace(
+                st.status, faults=_bump(st.status.faults, "job_lost"),
+                last_reason=f"imagination job {job.job_id} unknown to the executor"))
+        waited_wall = self._executor.clock() - job.wall_start
+        if now - job.started > p.deadline_s or waited_wall > p.deadline_s:
+            self._executor.abandon(job.job_id)
+            return dataclasses.replace(st, job=None, last_done_time=now, status=dataclasses.replace(
+                st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
+                abandoned=st.status.abandoned + 1,
+                last_reason=(f"imagination job {job.job_id} abandoned after {now - job.started:.1f} s "
+                             f"(clock {waited_wall:.1f} s) > the {p.deadline_s:.1f} s deadline")))
+        return st
 
     def _update(self, context: Context, state: State) -> None:
         p = self._params
@@ -278,21 +493,7 @@ class AsyncImagination(LeafSystem):
                 if now + 1e-9 >= job.available_at:
                     st = _publish(st, job.result, job, now)
             else:
-                fut = job.result
-                if fut.done():
-                    try:
-                        res = fut.result()
-                    except Exception as e:  # noqa: BLE001 - counted, control continues
-                        res = None
-                        st = dataclasses.replace(st, status=dataclasses.replace(
-                            st.status, faults=_bump(st.status.faults, "backend_exception"),
-                            last_reason=f"{type(e).__name__}: {e}"))
-                    job = dataclasses.replace(job, available_at=job.started + (time.perf_counter() - job.wall_start))
-                    st = _publish(st, res, job, now)
-                elif now - job.started > p.deadline_s or time.perf_counter() - job.wall_start > p.deadline_s:
-                    fut.cancel()
-                    st = dataclasses.replace(st, job=None, last_done_time=now, status=dataclasses.replace(
-                        st.status, faults=_bump(st.status.faults, "deadline_abandoned")))
+                st = self._collect(st, now)
         # 2) Maybe trigger.
         sampler = self._traj.Eval(context)
         reason = trigger_reason(st, now=now, sampler=sampler, explored=explored, detections=len(det), params=p)
@@ -309,46 +510,67 @@ class AsyncImagination(LeafSystem):
                                      detections_seen=len(det))
             g_obs = self._g_obs.Eval(context)
             if p.mode == "sim_time":
-                # The job runs to completion now (reproducible); a worker thread with a wall-clock
-                # guard catches a backend that hangs (abandoned and counted).
-                w0 = time.perf_counter()
-                ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
-                hung = False
-                try:
-                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed).result(timeout=p.hang_guard_wall_s)
-                except concurrent.futures.TimeoutError:
-                    res, hung = None, True
-                    st = dataclasses.replace(st, status=dataclasses.replace(
-                        st.status, faults=_bump(st.status.faults, "backend_hung"),
-                        last_reason=f"backend still running after {p.hang_guard_wall_s:.1f} s of wall time"))
-                except Exception as e:  # noqa: BLE001 - imagine_futures should not raise; count if it does
-                    res = None
-                    st = dataclasses.replace(st, status=dataclasses.replace(
-                        st.status, faults=_bump(st.status.faults, "pipeline_exception"),
-                        last_reason=f"{type(e).__name__}: {e}"))
-                finally:
-                    ex.shutdown(wait=False)
-                wall = time.perf_counter() - w0
-                latency = wall if self._latency_per_traj is None else self._latency_per_traj * len(trajs)
-                if latency > p.deadline_s and not hung:  # deterministic: the modelled job misses its deadline
-                    res, latency = None, p.deadline_s
-                    st = dataclasses.replace(st, status=dataclasses.replace(
-                        st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
-                        last_reason=f"imagination latency exceeds the {p.deadline_s:.1f} s deadline"))
-                job = _Job(started=now, available_at=now + latency, result=res, trajectories=trajs)
-                if latency <= 0:
-                    st = _publish(st, res, job, now)
-                else:
-                    st = dataclasses.replace(st, job=job)
+                st = self._run_now(st, now, frame, trajs, g_obs, seed)
             else:
-                fut = self._pool.submit(self._run_job, frame, trajs, g_obs, seed)
-                st = dataclasses.replace(st, job=_Job(started=now, available_at=math.inf, result=fut,
-                                                      trajectories=trajs, wall_start=time.perf_counter()))
+                # Non-blocking: only the job id goes into the state; the result is collected by
+                # a later update (_collect).
+                wall_start = self._executor.clock()
+                job_id = self._executor.submit(
+                    lambda wm, args=(frame, trajs, g_obs, seed): self._run_job(wm, *args))
+                if job_id is None:
+                    st = dataclasses.replace(st, last_done_time=now, status=dataclasses.replace(
+                        st.status, faults=_bump(st.status.faults, "no_world_model"),
+                        last_reason="no world-model instance free (a hung job holds the last one)"))
+                else:
+                    st = dataclasses.replace(st, job=_Job(started=now, available_at=math.inf, trajectories=trajs,
+                                                          job_id=int(job_id), wall_start=wall_start))
         # 3) Waiting (sim protocol): the robot holds while a job is in flight.
         waiting = bool(p.wait and st.job is not None)
         wait_add = 0.0
         if waiting:
             wait_add = p.update_period if p.mode == "threaded" else max(0.0, min(p.update_period, st.job.available_at - now))
         st = dataclasses.replace(st, status=dataclasses.replace(
-            st.status, in_flight=st.job is not None, waiting=waiting, modelled_wait_s=st.status.modelled_wait_s + wait_add))
+            st.status, in_flight=st.job is not None, job_id=st.job.job_id if st.job is not None else -1,
+            waiting=waiting, modelled_wait_s=st.status.modelled_wait_s + wait_add))
         state.get_mutable_abstract_state(int(self._state)).set_value(st)
+
+    def _run_now(self, st: _State, now: float, frame: RgbdFrame, trajs: list, g_obs: Gaussians, seed: int) -> _State:
+        """sim_time mode: the job runs to completion at the trigger (reproducible) and is published
+        after its modelled latency. A worker thread with a wall-clock guard catches a backend that
+        hangs: abandoned, counted, and its world-model instance retired (never reused)."""
+        p = self._params
+        w0 = time.perf_counter()
+        res, hung = None, False
+        wm = self._wm_pool.acquire()
+        if wm is None:
+            st = dataclasses.replace(st, status=dataclasses.replace(
+                st.status, faults=_bump(st.status.faults, "no_world_model"),
+                last_reason="no world-model instance (a hung job holds the last one)"))
+        else:
+            ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+            try:
+                res = ex.submit(self._run_job, wm, frame, trajs, g_obs, seed).result(timeout=p.hang_guard_wall_s)
+            except concurrent.futures.TimeoutError:
+                res, hung = None, True
+                st = dataclasses.replace(st, status=dataclasses.replace(
+                    st.status, faults=_bump(st.status.faults, "backend_hung"), abandoned=st.status.abandoned + 1,
+                    last_reason=f"backend still running after {p.hang_guard_wall_s:.1f} s of wall time"))
+            except Exception as e:  # noqa: BLE001 - imagine_futures should not raise; count if it does
+                res = None
+                st = dataclasses.replace(st, status=dataclasses.replace(
+                    st.status, faults=_bump(st.status.faults, "pipeline_exception"),
+                    last_reason=f"{type(e).__name__}: {e}"))
+            finally:
+                ex.shutdown(wait=False)
+                (self._wm_pool.retire if hung else self._wm_pool.release)(wm)
+        wall = time.perf_counter() - w0
+        latency = wall if self._latency_per_traj is None else self._latency_per_traj * len(trajs)
+        if latency > p.deadline_s and not hung:  # deterministic: the modelled job misses its deadline
+            res, latency = None, p.deadline_s
+            st = dataclasses.replace(st, status=dataclasses.replace(
+                st.status, faults=_bump(st.status.faults, "deadline_abandoned"),
+                last_reason=f"imagination latency exceeds the {p.deadline_s:.1f} s deadline"))
+        job = _Job(started=now, available_at=now + latency, result=res, trajectories=trajs)
+        if latency <= 0:
+            return _publish(st, res, job, now)
+        return dataclasses.replace(st, job=job)
