@@ -8,9 +8,15 @@
 - :class:`MeshcatRecorder`: start recording before the simulation, then ``save(path)``
   publishes the recording as an animation and writes ``meshcat.StaticHtml()`` (the page embeds
   the viewer's JavaScript and all geometry: it replays offline, e.g. from file://).
+- :func:`recorded_animations` / :func:`visibility_tracks`: read the animation back out of such a
+  page (the ``set_animation`` command it embeds, msgpack in base64), e.g. to check when each
+  navigator layer is visible in the replay (tests/test_replay_layers.py).
 """
 
+import base64
 import math
+import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -138,3 +144,121 @@ class MeshcatRecorder:
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(self.meshcat.StaticHtml())
         return path
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a replay back: the animation a StaticHtml page embeds.
+
+_COMMAND = re.compile(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)")
+
+
+def recorded_commands(html: str, types: tuple = ("set_animation",)) -> list[dict]:
+    """The Meshcat commands of a ``Meshcat.StaticHtml()`` page whose ``type`` is in ``types``
+    ("set_object", "set_transform", "set_property", "set_animation", ...), decoded, in page order."""
+    want = [t.encode() for t in types]
+    out = []
+    for b64 in _COMMAND.findall(html):
+        raw = base64.b64decode(b64)
+        if not any(w in raw[:48] for w in want):
+            continue  # the type comes first in every command: skip the others undecoded
+        msg = _unpackb(raw)
+        if isinstance(msg, dict) and msg.get("type") in types:
+            out.append(msg)
+    return out
+
+
+def recorded_animations(html: str) -> list[dict]:
+    """The ``set_animation`` commands of a ``Meshcat.StaticHtml()`` page, decoded: each a dict
+    ``{"animations": [{"path", "clip": {"fps", "tracks": [{"name", "type", "keys": [{"time":
+    frame, "value"}]}]}}], "options": {...}}`` (key times are frame numbers)."""
+    return recorded_commands(html, ("set_animation",))
+
+
+def visibility_tracks(html: str, prefix: str = "") -> tuple[dict[str, list[tuple[int, bool]]], float]:
+    """``({path: [(frame, visible), ...] sorted by frame}, fps)`` of every animated ``visible``
+    property under ``prefix`` (a Meshcat path such as "/drake/navigator") in the page's last
+    recording; ``fps`` is the recording's frame rate (nan if none)."""
+    anims = recorded_animations(html)
+    if not anims:
+        return {}, math.nan
+    tracks, fps = {}, math.nan
+    for a in anims[-1].get("animations", []):
+        path = a.get("path", "")
+        if not path.startswith(prefix):
+            continue
+        fps = float(a.get("clip", {}).get("fps", fps))
+        for tr in a.get("clip", {}).get("tracks", []):
+            if tr.get("name") == ".visible":
+                tracks[path] = sorted((int(k["time"]), bool(k["value"])) for k in tr.get("keys", []))
+    return tracks, fps
+
+
+def _unpackb(buf: bytes):
+    """Decodes one msgpack object (the subset Meshcat writes: nil, bool, int, float, str, bin,
+    array, map, ext)."""
+    out, _ = _dec(memoryview(buf), 0)
+    return out
+
+def _dec(b, i):
+    t = b[i]
+    i += 1
+    if t <= 0x7f:
+        return t, i
+    if t >= 0xe0:
+        return t - 0x100, i
+    if 0x80 <= t <= 0x8f:
+        return _map(b, i, t & 0x0f)
+    if 0x90 <= t <= 0x9f:
+        return _arr(b, i, t & 0x0f)
+    if 0xa0 <= t <= 0xbf:
+        n = t & 0x1f
+        return bytes(b[i:i + n]).decode("utf-8"), i + n
+    if t == 0xc0:
+        return None, i
+    if t == 0xc2:
+        return False, i
+    if t == 0xc3:
+        return True, i
+    fixed = {0xca: ">f", 0xcb: ">d", 0xcc: ">B", 0xcd: ">H", 0xce: ">I", 0xcf: ">Q",
+             0xd0: ">b", 0xd1: ">h", 0xd2: ">i", 0xd3: ">q"}
+    if t in fixed:
+        fmt = fixed[t]
+        n = struct.calcsize(fmt)
+        return struct.unpack(fmt, b[i:i + n])[0], i + n
+    lens = {0xc4: 1, 0xc5: 2, 0xc6: 4, 0xd9: 1, 0xda: 2, 0xdb: 4, 0xdc: 2, 0xdd: 4, 0xde: 2, 0xdf: 4,
+            0xc7: 1, 0xc8: 2, 0xc9: 4}
+    if t in lens:
+        k = lens[t]
+        n = int.from_bytes(b[i:i + k], "big")
+        i += k
+        if t in (0xc4, 0xc5, 0xc6):
+            return bytes(b[i:i + n]), i + n
+        if t in (0xd9, 0xda, 0xdb):
+            return bytes(b[i:i + n]).decode("utf-8"), i + n
+        if t in (0xdc, 0xdd):
+            return _arr(b, i, n)
+        if t in (0xde, 0xdf):
+            return _map(b, i, n)
+        code = struct.unpack(">b", b[i:i + 1])[0]
+        return ("ext", code, bytes(b[i + 1:i + 1 + n])), i + 1 + n
+    fixext = {0xd4: 1, 0xd5: 2, 0xd6: 4, 0xd7: 8, 0xd8: 16}
+    if t in fixext:
+        n = fixext[t]
+        code = struct.unpack(">b", b[i:i + 1])[0]
+        return ("ext", code, bytes(b[i + 1:i + 1 + n])), i + 1 + n
+    raise ValueError(f"msgpack: unsupported type byte 0x{t:02x} at {i - 1}")
+
+def _arr(b, i, n):
+    out = []
+    for _ in range(n):
+        v, i = _dec(b, i)
+        out.append(v)
+    return out, i
+
+def _map(b, i, n):
+    out = {}
+    for _ in range(n):
+        k, i = _dec(b, i)
+        v, i = _dec(b, i)
+        out[k] = v
+    return out, i

@@ -1,12 +1,19 @@
 """Meshcat layers of the navigator: occupancy map, frontiers, candidates coloured by value, the
 chosen waypoint and the planned path (and, with imagination, the FAVM and imagined futures).
 
-A periodic publish event (no state) draws the latest outputs. For the HTML replay, each drawn
-decision is kept under its own path and only toggled visible while it is current, because a
-Meshcat recording animates transforms and properties, not geometry (see `keep_history`).
+A periodic publish event (no state) draws the latest outputs, half a decision period after each
+decision. For the HTML replay, each drawn decision is kept under its own path and animated
+visible only while it is current, because a Meshcat recording animates transforms and
+properties, not geometry (see `keep_history`): in the recording, decision k's layers are hidden
+from frame 0, visible from decision k's time (the selector's goal timestamp, not the later draw
+time) and hidden again at the next drawn decision's time, when that one's layers appear; the last
+drawn decision stays visible to the end. With ``history_every`` = n, every n-th decision is drawn
+and each drawn one is current until the next drawn one. Without a recording the same calls just
+set the live viewer's visibility (Meshcat ignores ``time_in_recording``).
 """
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -83,18 +90,31 @@ class NavigatorVisualizer(LeafSystem):
         self._favm = self.DeclareAbstractInputPort("favm", AbstractValue.Make(FavmOutput()))
         self._future = self.DeclareAbstractInputPort("imagined_future", AbstractValue.Make(ImaginedFuture()))
         self.DeclarePeriodicPublishEvent(config.period, config.period / 2, self._draw)
-        # Display bookkeeping only (which drawn layer is visible); it never affects the simulation,
-        # so it is not system state.
+        # Display bookkeeping only (which drawn layer is visible, since when); it never affects the
+        # simulation, so it is not system state.
         self._count = 0
         self._last = None
+        self._last_time = -math.inf
 
-    def _set_visible_only(self, name: str) -> None:
+    def _layer_time(self, context: Context) -> float:
+        """The time of the decision being drawn: the goal's timestamp (the selector's decision
+        time), or the draw time when that is missing or not newer than the last drawn layer's."""
+        now = context.get_time()
+        t = float(getattr(self._goal.Eval(context), "timestamp", math.nan))
+        return t if math.isfinite(t) and self._last_time < t <= now else now
+
+    def _set_visible_only(self, name: str, t: float) -> None:
+        """In the recording: ``name`` hidden from frame 0, visible from ``t``; the previous layer
+        hidden from ``t``."""
         m, p = self._meshcat, self._cfg.prefix
         if self._cfg.keep_history:
+            if t > 0:
+                m.SetProperty(f"{p}/{name}", "visible", False, 0.0)
+            m.SetProperty(f"{p}/{name}", "visible", True, t)
             if self._last is not None and self._last != name:
-                m.SetProperty(f"{p}/{self._last}", "visible", False)
-            m.SetProperty(f"{p}/{name}", "visible", True)
+                m.SetProperty(f"{p}/{self._last}", "visible", False, t)
             self._last = name
+            self._last_time = t
 
     def _draw(self, context: Context) -> EventStatus:
         m, cfg = self._meshcat, self._cfg
@@ -150,7 +170,7 @@ class NavigatorVisualizer(LeafSystem):
             palette = np.array([[0.95, 0.3, 0.2], [0.2, 0.5, 0.95], [0.3, 0.85, 0.3], [0.8, 0.5, 0.9], [0.9, 0.8, 0.2]])
             rgb = palette[np.asarray(g.traj_id[sel], int) % len(palette)].T
             m.SetObject(f"{base}/imagined", _cloud(np.asarray(g.means[sel], float).T, rgb), point_size=0.04)
-        self._set_visible_only(base.split("/")[-1])
+        self._set_visible_only(base.split("/")[-1], self._layer_time(context))
         return EventStatus.Succeeded()
 
 
