@@ -82,9 +82,10 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     # target goal radius keep the clearance the planner can reach (circumscribed radius + margins).
     clearance = reachable_clearance(go2.planning_radius, config.mapper.grid_resolution, config.planner)
     passage = reachable_clearance(passage_radius(config.planner, go2), config.mapper.grid_resolution, config.planner)
+    nav = config.navigator
     vm = builder.AddNamedSystem(f"{name}_value_map", ObservationValueMapSystem(
         dataclasses.replace(config.value_map, robot_radius=clearance, passage_radius=passage), rel,
-        history_period=config.navigator.decision_period))
+        history_period=nav.decision_period, period=nav.decision_period, offset_s=nav.value_map_offset_s))
     selector = config.navigator.selector
     selector = dataclasses.replace(selector, target_goal_radius=target_goal_radius_for(selector, config.mapper.grid_resolution,
                                                                                        clearance),
@@ -121,7 +122,8 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
         imag = builder.AddNamedSystem(f"{name}_imagination", AsyncImagination(
             world_model, config.imagination, text_prompt=task.raw or task.target_name,
             world_model_factory=world_model_factory, executor=imagination_executor))
-        favm = builder.AddNamedSystem(f"{name}_favm", FavmSystem(config.favm, task.target_id))
+        favm = builder.AddNamedSystem(f"{name}_favm", FavmSystem(
+            config.favm, task.target_id, period=nav.decision_period, offset_s=nav.favm_offset_s))
         builder.Connect(mapper.GetOutputPort("occupancy"), sampler.GetInputPort("occupancy"))
         builder.Connect(sampler.GetOutputPort("trajectories"), imag.GetInputPort("trajectories"))
         builder.Connect(mapper.GetOutputPort("gaussians_obs"), imag.GetInputPort("gaussians_obs"))

@@ -3,9 +3,9 @@
 - ``bench_full_decision``: wall time of one decision step of `full` with the `layout` backend
   and `measured` latency, *including* the imagination trigger when one fires at that step
   (the world model's three futures, alignment, transfer, fusion, then value map, FAVM and
-  selection), from a real episode on ``scenes/builtin/cat_behind_sofa.yaml``. The decision
-  (WaypointSelectorSystem) and imagination (AsyncImagination) updates are timed by wrapping their
-  update methods; both run at the 2 Hz decision clock, so a step's time is their sum.
+  selection), from a real episode on ``scenes/builtin/cat_behind_sofa.yaml``. The decision-clock
+  updates (AsyncImagination at the tick; value map, FAVM and selector just after it) are timed by
+  wrapping their update methods and summed per tick.
 - ``bench_full_episode``: episode wall time of `full` (layout; measured and fixed:3.0 latency)
   against `no_imagination` on the same scene, and the wait ratio of each.
 
@@ -25,33 +25,51 @@ SCENE = ROOT / "scenes" / "builtin" / "cat_behind_sofa.yaml"
 
 
 def _timed_episode(cfg, scenario):
-    """run_episode with the decision and imagination updates timed; returns (result, per-time
-    wall seconds {t: [decision_s, imagination_s, triggered]})."""
+    """run_episode with the decision-clock updates timed; returns (result, per-decision wall
+    seconds {tick: [decision_s, imagination_s, triggered]}). A decision's time is the sum of the
+    updates of its tick (issue 17: the value map, the FAVM and the selector each update at their
+    own offset after the tick, AsyncImagination at the tick; grouped by tick index)."""
     from evaluation.episode import run_episode
     from systems.imagination import async_imagination as ai
     from systems.decision import navigator_system as ns
 
     steps = collections.defaultdict(lambda: [0.0, 0.0, False])
-    orig_sel, orig_img = ns.WaypointSelectorSystem._update, ai.AsyncImagination._update
+    period = ns.NavigatorParams().decision_period
 
-    def sel_update(self, context, state):
-        t0 = time.perf_counter()
-        orig_sel(self, context, state)
-        steps[round(context.get_time(), 6)][0] += time.perf_counter() - t0
+    def tick(context):
+        return int(np.floor(context.get_time() / period + 1e-9))
+
+    # (class, method) of every decision-clock update but AsyncImagination's; the value map's and the
+    # FAVM's exist since issue 17 (before, they were computed inside the selector's update).
+    decision_updates = [(ns.WaypointSelectorSystem, "_update"), (ns.ObservationValueMapSystem, "_update_value_map"),
+                        (ns.FavmSystem, "_update")]
+    decision_updates = [(c, m, getattr(c, m)) for c, m in decision_updates if m in vars(c)]
+    orig_img = ai.AsyncImagination._update
+
+    def timed(orig):
+        def update(self, context, state):
+            t0 = time.perf_counter()
+            orig(self, context, state)
+            steps[tick(context)][0] += time.perf_counter() - t0
+        return update
 
     def img_update(self, context, state):
         before = self._get(context).status.triggers
         t0 = time.perf_counter()
         orig_img(self, context, state)
-        rec = steps[round(context.get_time(), 6)]
+        rec = steps[tick(context)]
         rec[1] += time.perf_counter() - t0
         rec[2] = rec[2] or state.get_abstract_state(int(self._state)).get_value().status.triggers > before
 
-    ns.WaypointSelectorSystem._update, ai.AsyncImagination._update = sel_update, img_update
+    for c, m, orig in decision_updates:
+        setattr(c, m, timed(orig))
+    ai.AsyncImagination._update = img_update
     try:
         result = run_episode(scenario, cfg)
     finally:
-        ns.WaypointSelectorSystem._update, ai.AsyncImagination._update = orig_sel, orig_img
+        for c, m, orig in decision_updates:
+            setattr(c, m, orig)
+        ai.AsyncImagination._update = orig_img
     return result, dict(steps)
 
 
@@ -69,6 +87,10 @@ def bench_full_decision() -> list[dict]:
                  notes=f"{sc.name}: world model x3 + align/transfer/fuse + value map + FAVM + selection"),
             dict(name=f"full decision step, any ({len(per)} steps)", median_s=float(np.median(per)),
                  p90_s=float(np.percentile(per, 90)), outcome=res["outcome"], steps=res["steps"])]
+    dec = np.array([v[0] for v in steps.values()])
+    rows.append(dict(name=f"full decision: value map + FAVM + selection ({len(dec)} steps)",
+                     median_s=float(np.median(dec)), p90_s=float(np.percentile(dec, 90)),
+                     notes="the decision updates alone, without AsyncImagination's"))
     return rows
 
 

@@ -5,9 +5,21 @@
     AsyncImagination ─► imagined_future ─► FavmSystem
 
 The candidates P_t are computed once, by the value-map system, and shared by the FAVM and the
-selector, as the paper requires. Value map and FAVM are output calculations (cached per
-context); the selector is the only stage with a decision clock (2 Hz periodic update), and it
-pulls the others. Persistent state (trajectory history, selector hysteresis) lives in the Context.
+selector, as the paper requires. All three run on the decision clock (NavigatorParams.
+decision_period, 2 Hz): each stores its result for the decision in abstract state in a periodic
+unrestricted update, and its output port only reads that state (nothing is computed in an
+output calculation, so a visualiser or a trace that reads the ports never recomputes anything).
+
+Event order within one decision at tick t (explicit offsets, because Drake runs simultaneous
+events on the state from before all of them; BUILD_NOTES "Event order within a decision"):
+
+    t + 0        mapper, trajectory history, AsyncImagination (and the sensor, planner, plant)
+    t + 0.25 ms  ObservationValueMapSystem: m̄ over P_t from that tick's map, pose and future
+    t + 0.5 ms   FavmSystem: m_FA over the same P_t                 (NavigatorParams.favm_offset_s)
+    t + 1 ms     WaypointSelectorSystem: the decision (goal, STOP)  (NavigatorParams.decision_offset_s)
+    t + 250 ms   NavigatorVisualizer publish (reads the ports: the state of decision t)
+
+Persistent state (trajectory history, selector hysteresis) lives in the Context too.
 """
 
 import copy
@@ -57,6 +69,19 @@ class ValueMapOutput:
     robot_xy: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(2))
     robot_yaw: float = 0.0
     reason: str = "no map yet"
+    time: float = -1.0  # s, the decision-clock time it was computed at (< 0: before the first decision)
+
+
+@dataclasses.dataclass(frozen=True)
+class DecisionResult:
+    """One decision's result (ValueMapOutput, FavmOutput) as abstract state. Drake clones a
+    system's abstract state on each of its updates; the result is never mutated after it is made
+    (every update stores a new one), so a clone shares it instead of copying its arrays."""
+
+    value: object
+
+    def __deepcopy__(self, memo):
+        return self
 
 
 def landmark_relevance_by_label(prior: LanguagePrior, target_id: int, instruction_landmarks: list[int]) -> np.ndarray:
@@ -129,17 +154,18 @@ class History:
 
 
 class ObservationValueMapSystem(LeafSystem):
-    """m̄ over the candidates P_t (paper Appendix D).
+    """m̄ over the candidates P_t (paper Appendix D), once per decision.
 
     Input ports: X_WB (RigidTransform), occupancy (OccupancyMap), frontiers (list[Frontier]),
       gaussians_obs (Gaussians), imagined_future (ImaginedFuture; optional: unconnected in the
       observation-only variants, connected = imagined candidates join P_t)
-    Output ports: value_map (ValueMapOutput)
-    State: the thinned trajectory history (for m_traj), appended at `history_period`.
+    Output ports: value_map (ValueMapOutput; reads the state)
+    State: the thinned trajectory history (for m_traj), appended at `history_period` (offset 0);
+      the value map of the latest decision, computed at `period` + `offset_s` (module docstring).
     """
 
     def __init__(self, params: ValueMapParams, rel_by_label: np.ndarray, history_period: float = 0.5,
-                 max_history: int = 4000):
+                 max_history: int = 4000, *, period: float | None = None, offset_s: float = 0.00025):
         super().__init__()
         self._params = params
         self._rel = np.asarray(rel_by_label, float)
@@ -151,9 +177,13 @@ class ObservationValueMapSystem(LeafSystem):
         # Optional (FAVM variants): imagined navigable floor adds candidates to P_t.
         self._future = self.DeclareAbstractInputPort("imagined_future", AbstractValue.Make(ImaginedFuture()))
         self._history = self.DeclareAbstractState(AbstractValue.Make(History()))
+        self._vm = self.DeclareAbstractState(AbstractValue.Make(DecisionResult(ValueMapOutput())))
         self.DeclarePeriodicUnrestrictedUpdateEvent(history_period, 0.0, self._update_history)
-        self.DeclareAbstractOutputPort("value_map", lambda: AbstractValue.Make(ValueMapOutput()), self._calc,
-                                       prerequisites_of_calc={self.all_sources_ticket()})
+        self.DeclarePeriodicUnrestrictedUpdateEvent(history_period if period is None else period, offset_s,
+                                                    self._update_value_map)
+        self.DeclareAbstractOutputPort("value_map", lambda: AbstractValue.Make(ValueMapOutput()),
+                                       lambda c, o: o.set_value(c.get_abstract_state(int(self._vm)).get_value().value),
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._vm)})
 
     def _update_history(self, context: Context, state: State) -> None:
         h = context.get_abstract_state(int(self._history)).get_value()
@@ -164,14 +194,16 @@ class ObservationValueMapSystem(LeafSystem):
         pts = thin_history(pts, self._params.history_stride)[-self._max_history:]
         state.get_mutable_abstract_state(int(self._history)).set_value(History(xy=pts, last_time=context.get_time()))
 
-    def _calc(self, context: Context, output: AbstractValue) -> None:
+    def _update_value_map(self, context: Context, state: State) -> None:
         h = context.get_abstract_state(int(self._history)).get_value()
         occ = self._occ.Eval(context)
         future = self._future.Eval(context) if self._future.HasValue(context) else None
+        now = context.get_time()
         out = compute_value_map(occ=occ, X_WB=self._X_WB.Eval(context), frontiers=self._frontiers.Eval(context),
                                 g_obs=self._g_obs.Eval(context), history_xy=h.xy, rel_by_label=self._rel,
-                                params=self._params, imagined=future, now=context.get_time())
-        output.set_value(out)
+                                params=self._params, imagined=future, now=now)
+        out.time = now
+        state.get_mutable_abstract_state(int(self._vm)).set_value(DecisionResult(out))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -209,27 +241,32 @@ class FavmSystemParams:
 
 
 class FavmSystem(LeafSystem):
-    """m_FA over the shared candidates from G_fuse = G_obs ∪ G_img (paper Appendix D).
+    """m_FA over the shared candidates from G_fuse = G_obs ∪ G_img (paper Appendix D), once per
+    decision, after the value map (module docstring).
 
     Input ports: value_map (ValueMapOutput), imagined_future (ImaginedFuture),
       gaussians_obs (Gaussians)
-    Output ports: favm (FavmOutput)
+    Output ports: favm (FavmOutput; reads the state)
+    State: the FAVM of the latest decision, computed at `period` + `offset_s`.
     """
 
-    def __init__(self, params: FavmSystemParams, target_id: int):
+    def __init__(self, params: FavmSystemParams, target_id: int, *, period: float = 0.5, offset_s: float = 0.0005):
         super().__init__()
         self._params = params
         self._target = target_id
         self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
         self._future = self.DeclareAbstractInputPort("imagined_future", AbstractValue.Make(ImaginedFuture()))
         self._g_obs = self.DeclareAbstractInputPort("gaussians_obs", AbstractValue.Make(Gaussians()))
-        self.DeclareAbstractOutputPort("favm", lambda: AbstractValue.Make(FavmOutput()), self._calc,
-                                       prerequisites_of_calc={self.all_sources_ticket()})
+        self._favm = self.DeclareAbstractState(AbstractValue.Make(DecisionResult(FavmOutput())))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, offset_s, self._update)
+        self.DeclareAbstractOutputPort("favm", lambda: AbstractValue.Make(FavmOutput()),
+                                       lambda c, o: o.set_value(c.get_abstract_state(int(self._favm)).get_value().value),
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._favm)})
 
-    def _calc(self, context: Context, output: AbstractValue) -> None:
-        output.set_value(favm_for_decision(self._vm.Eval(context), self._future.Eval(context),
-                                           self._g_obs.Eval(context), self._target, context.get_time(),
-                                           self._params))
+    def _update(self, context: Context, state: State) -> None:
+        out = favm_for_decision(self._vm.Eval(context), self._future.Eval(context), self._g_obs.Eval(context),
+                                self._target, context.get_time(), self._params)
+        state.get_mutable_abstract_state(int(self._favm)).set_value(DecisionResult(out))
 
 
 def favm_for_decision(vm: ValueMapOutput, future: ImaginedFuture, g_obs: Gaussians, target_id: int, now: float,
@@ -269,6 +306,10 @@ class NavigatorParams:
     # of them, so the selector decides just after them and sees that tick's map, a hold raised by a
     # trigger at that tick, and a future published at it (BUILD_NOTES "Event order").
     decision_offset_s: float = 0.001
+    # s after the tick: the value map, then the FAVM, store the decision's results before the
+    # selector reads them (module docstring; 0 < value_map_offset_s < favm_offset_s < decision_offset_s)
+    value_map_offset_s: float = 0.00025
+    favm_offset_s: float = 0.0005
     selector: SelectorParams = dataclasses.field(default_factory=SelectorParams)
     random_seed: int = 0  # seed of the `random` policy
     random_hold_decisions: int = 10  # the random policy keeps a waypoint this many decisions
@@ -573,6 +614,15 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     return st, goal, False
 
 
+def check_event_order(params: NavigatorParams) -> None:
+    """Raises ValueError unless value map, FAVM and selector follow the tick in that order within
+    one decision period (module docstring)."""
+    offs = (params.value_map_offset_s, params.favm_offset_s, params.decision_offset_s)
+    if not (0 < offs[0] < offs[1] < offs[2] < params.decision_period):
+        raise ValueError("decision event order needs 0 < value_map_offset_s < favm_offset_s < decision_offset_s "
+                         f"< decision_period; got {offs} and {params.decision_period}")
+
+
 class WaypointSelectorSystem(LeafSystem):
     """p* = argmax m_aff with hysteresis and the STOP rule; the navigator's decision clock.
 
@@ -587,6 +637,7 @@ class WaypointSelectorSystem(LeafSystem):
         super().__init__()
         if params.policy not in POLICIES:
             raise ValueError(f"unknown policy {params.policy!r}; known: {', '.join(POLICIES)}")
+        check_event_order(params)
         self._params = params
         self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
         self._favm = self.DeclareAbstractInputPort("favm", AbstractValue.Make(FavmOutput()))
