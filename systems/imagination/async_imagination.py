@@ -101,7 +101,9 @@ class ImaginationStatus:
     faults: dict = dataclasses.field(default_factory=dict)  # kind -> count
     in_flight: bool = False
     job_id: int = -1  # threaded mode: the executor's id of the job in flight (-1: none)
-    abandoned: int = 0  # jobs abandoned past their deadline (threaded mode: left running, instance retired)
+    # jobs abandoned and left running, their world-model instance retired: threaded mode past the
+    # deadline (faults "deadline_abandoned"), sim_time mode past the wall-clock hang guard ("backend_hung")
+    abandoned: int = 0
     waiting: bool = False
     last_reason: str = ""
     futures_accepted: int = 0
@@ -133,7 +135,8 @@ class _State:
 
 
 # ---------------------------------------------------------------------------------------------
-# Execution resources of the threaded mode (owned by the System, never in the Context).
+# Execution resources (owned by the System, never in the Context): the world-model pool (both
+# modes) and the threaded mode's executor.
 
 class WorldModelPool:
     """The world-model instances imagination jobs run on, one job per instance at a time.
