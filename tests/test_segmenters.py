@@ -3,7 +3,6 @@ masks / boxes -> a label image aligned with depth, the remote segmenter service 
 limits) and its client, the TorchScript loader, and the asynchronous stage in the hardware
 station (a slow segmenter never blocks the loop; deterministic: fake executor, Drake time)."""
 
-import concurrent.futures
 import json
 
 import numpy as np
@@ -416,28 +415,47 @@ def test_torchscript_index_output_and_contract_errors(tmp_path):
 
 
 class FakeExecutor:
-    """Futures the test completes by hand; nothing runs unless the test says so."""
+    """The SegmentationExecutor protocol on a fake clock: calls run only when the test says so
+    (or at once with ``run_now``); an abandoned call that has not finished keeps the executor busy."""
 
     def __init__(self, run_now: bool = False):
         self.run_now = run_now
-        self.jobs = []  # (future, fn, args)
+        self.now = 0.0
+        self.runs = {}  # id -> the call
+        self.done = {}  # id -> SegmentationPoll
+        self.abandoned = set()
+        self.submitted = 0
 
-    def submit(self, fn, *args):
-        fut = concurrent.futures.Future()
+    def clock(self):
+        return self.now
+
+    def submit(self, run):
+        if any(i not in self.done for i in self.abandoned):
+            return None
+        self.submitted += 1
+        self.runs[self.submitted] = run
         if self.run_now:
-            try:
-                fut.set_result(fn(*args))
-            except Exception as e:  # noqa: BLE001
-                fut.set_exception(e)
-        self.jobs.append((fut, fn, args))
-        return fut
+            self.finish(self.submitted)
+        return self.submitted
 
-    def finish(self, i=-1):
-        fut, fn, args = self.jobs[i]
+    def finish(self, job_id=None):
+        from systems.perception.async_segmentation import SegmentationPoll
+
+        job_id = max(self.runs) if job_id is None else job_id
         try:
-            fut.set_result(fn(*args))
+            self.done[job_id] = SegmentationPoll(state="done", result=self.runs[job_id]())
         except Exception as e:  # noqa: BLE001
-            fut.set_exception(e)
+            self.done[job_id] = SegmentationPoll(state="done", error=f"{type(e).__name__}: {e}")
+
+    def poll(self, job_id):
+        from systems.perception.async_segmentation import SegmentationPoll
+
+        if job_id in self.abandoned or job_id not in self.runs:
+            return SegmentationPoll(state="unknown")
+        return self.done.get(job_id, SegmentationPoll(state="running"))
+
+    def abandon(self, job_id):
+        self.abandoned.add(job_id)
 
 
 class ConstSegmenter:
@@ -455,38 +473,74 @@ class ConstSegmenter:
 
 
 def test_async_core_never_waits_counts_latency_timeouts_and_failures():
+    import copy
+
     cfg = AsyncSegmentationConfig(timeout_s=1.0, max_label_age_s=0.5)
     seg, ex = ConstSegmenter(), FakeExecutor()
-    submit = lambda f: ex.submit(seg.segment, f)  # noqa: E731
+    step = lambda st, f, now: segmentation_step(st, f, now, seg, ex, cfg)  # noqa: E731
     st = SegmentationState()
     f0 = _frame(t=0.0, with_labels=False)
-    st = segmentation_step(st, f0, 0.0, submit, cfg)
+    st = step(st, f0, 0.0)
     assert st.status.submitted == 1 and st.status.in_flight and seg.calls == 0  # submitted, not run
+    assert isinstance(st.job.job_id, int) and copy.deepcopy(st) is st  # only an id in the state
     # no labelled frame yet: the newest frame goes out with unknown labels of the depth's shape
     assert st.published.labels.shape == f0.depth.shape and not st.published.labels.any()
     assert st.status.stale_outputs == 1
     f1 = _frame(t=0.1, with_labels=False)
-    st = segmentation_step(st, f1, 0.1, submit, cfg)
+    st = step(st, f1, 0.1)
     assert st.status.submitted == 1 and st.published.timestamp == 0.1  # one call at a time
     ex.finish()
-    st = segmentation_step(st, f1, 0.2, submit, cfg)
+    st = step(st, f1, 0.2)
     assert st.status.completed == 1 and st.status.latencies_s == pytest.approx((0.2,))
     assert st.published.timestamp == 0.0 and (st.published.labels == categories.id_of("sofa")).all()  # its own frame
-    assert st.status.submitted == 2 and ex.jobs[-1][2][0].timestamp == 0.1  # the newest frame next
-    # the segmenter hangs: abandoned after timeout_s, counted; no new call while it runs
+    assert st.status.submitted == 2  # the newest frame next
+    # the segmenter hangs: abandoned after timeout_s (Drake time), counted; no new call while its thread runs
     f2 = _frame(t=0.3, with_labels=False)
     for now in (0.3, 0.8, 1.25, 1.5, 2.0):
-        st = segmentation_step(st, f2, now, submit, cfg)
+        st = step(st, f2, now)
     assert st.status.timeouts == 1 and st.status.faults["timeout"] == 1 and st.status.submitted == 2
+    assert not st.status.in_flight and ex.abandoned == {2}
     assert st.published.timestamp == 0.3 and not st.published.labels.any()  # labelled frame too old: geometry only
-    ex.finish()  # the late answer is dropped, the worker is free again
-    st = segmentation_step(st, f2, 2.1, submit, cfg)
-    st = segmentation_step(st, f2, 2.2, submit, cfg)
+    ex.finish(2)  # the late answer is dropped, the executor takes calls again
+    st = step(st, f2, 2.1)
     assert st.status.completed == 1 and st.status.submitted == 3
+    # the executor's own clock abandons a call too (a Simulator running slower than real time)
+    ex.now += 5.0
+    st = step(st, f2, 2.2)
+    assert st.status.timeouts == 2
+    ex.finish(3)
     # a failing segmenter is counted, never raised
-    ex.jobs[-1][0].set_exception(RuntimeError("boom"))
-    st = segmentation_step(st, _frame(t=2.3, with_labels=False), 2.3, submit, cfg)
-    assert st.status.failed == 1 and "boom" in st.status.last_error
+    seg_fail = ConstSegmenter()
+    seg_fail.segment = lambda f: (_ for _ in ()).throw(RuntimeError("boom"))
+    st = segmentation_step(st, _frame(t=2.3, with_labels=False), 2.3, seg_fail, ex, cfg)
+    ex.finish()
+    st = segmentation_step(st, _frame(t=2.3, with_labels=False), 2.4, seg_fail, ex, cfg)
+    assert st.status.failed == 1 and "boom" in st.status.last_error and st.status.faults["segmenter_exception"] == 1
+
+
+def test_threaded_executor_runs_off_the_loop_and_refuses_while_a_hung_call_runs():
+    import threading
+
+    from systems.perception.async_segmentation import ThreadedSegmentationExecutor
+
+    gate = threading.Event()
+    ex = ThreadedSegmentationExecutor()
+    a = ex.submit(lambda: gate.wait(10) and "answer")
+    assert ex.poll(a).state == "running" and ex.submit(lambda: 1) is None  # one thread at most
+    ex.abandon(a)
+    assert ex.poll(a).state == "unknown" and ex.submit(lambda: 1) is None  # its thread still runs
+    gate.set()
+    for _ in range(1000):  # the thread returns promptly once released (no timing assertion)
+        b = ex.submit(lambda: 1 / 0)
+        if b is not None:
+            break
+        threading.Event().wait(0.01)
+    assert b is not None
+    for _ in range(1000):
+        if ex.poll(b).state == "done":
+            break
+        threading.Event().wait(0.01)
+    assert ex.poll(b).error.startswith("ZeroDivisionError")
 
 
 def _fake_camera(h=48, w=64):
@@ -557,7 +611,13 @@ def test_hardware_station_wires_a_segmenter_and_the_mapper_fault_disappears():
     hw, ctx, frame, faults = run(ConstSegmenter(), hung)
     status = hw.GetSubsystemByName("segmentation").GetOutputPort("segmentation_status").Eval(
         hw.GetSubsystemByName("segmentation").GetMyContextFromRoot(ctx))
-    assert len(hung.jobs) == 1 and status.completed == 0 and status.stale_outputs >= 10
+    assert hung.submitted == 1 and status.completed == 0 and status.stale_outputs >= 10 and status.in_flight
+    clone = ctx.Clone()  # a Context clone mid-call: only the job id is in it
+    hung.finish(1)
+    Simulator(hw, clone).AdvanceTo(0.6)
+    st2 = hw.GetSubsystemByName("segmentation").GetOutputPort("segmentation_status").Eval(
+        hw.GetSubsystemByName("segmentation").GetMyContextFromRoot(clone))
+    assert st2.completed == 1 and hung.submitted >= 2
     assert faults.get("label_shape_mismatch", 0) == 0 and frame.labels.shape == frame.depth.shape and not frame.labels.any()
     assert frame.timestamp >= 0.5 - 2.5 / 30  # geometry stays fresh (at most one camera period behind the camera)
 

@@ -8,25 +8,34 @@ model's asynchronous imagination:
 * each update (every ``period_s``), a finished call is collected: its frame, with the labels
   painted onto it (aligned with that frame's depth and pose), becomes the latest labelled frame;
   a call that raised or answered labels of the wrong shape is counted (``failed``, ``faults``);
-* a call running longer than ``timeout_s`` (Drake time; real time on the robot) is abandoned and
-  counted (``timeouts``); its worker cannot be killed, so no new call starts until it returns
-  (one worker at most: a hung segmenter never piles up threads);
+* a call running longer than ``timeout_s`` (Drake time since submission, or the executor's clock,
+  whichever passes first) is abandoned and counted (``timeouts``); its thread cannot be killed, so
+  the executor accepts no new call until it returns (one thread at most: a hung segmenter never
+  piles up threads);
 * when no call is in flight, the newest camera frame (a new timestamp) is submitted;
 * the published ``rgbd`` is the latest labelled frame while it is at most ``max_label_age_s``
   old, else the newest camera frame with an all-unknown label image of the depth's shape
   (geometry never waits for labels; counted ``stale_outputs``); labels never shift onto another
   frame's pixels.
 
-The update only polls a future: it never blocks. Latency (submission to collection, Drake time)
-and failures are in the ``segmentation_status`` port, like the world model's ImaginationStatus.
-The executor is injected (tests: a fake whose futures they complete by hand); the default runs
-each call in a daemon thread.
+The update only polls: it never blocks. As in the world model's threaded imagination
+(systems/imagination/async_imagination.py, issue 17), the Context holds only an integer job id,
+never a Future or a thread handle (a Context clone mid-call collects the same result by the same
+id). The executor (:class:`SegmentationExecutor`: ``submit(run) -> job id | None``, ``poll(id)``,
+``abandon(id)``, ``clock()``) is injected (tests: a fake that finishes calls only when told, on a
+fake clock); the default :class:`ThreadedSegmentationExecutor` runs each call on its own daemon
+thread. Latency (submission to collection, Drake time) and failures are in the
+``segmentation_status`` port, like the world model's ImaginationStatus.
 """
 
-import concurrent.futures
+import collections
 import dataclasses
+import itertools
 import math
 import threading
+import time
+from collections.abc import Callable
+from typing import Protocol
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -54,17 +63,40 @@ class SegmentationStatus:
     stale_outputs: int = 0  # updates that published a frame with unknown labels (no labelled frame young enough)
     latencies_s: tuple = ()  # the last latency_window completed calls' latencies (s, submission to collection)
     latency_max_s: float = 0.0  # s, over all completed calls
-    faults: dict = dataclasses.field(default_factory=dict)  # kind -> count: segmenter_exception, shape_mismatch, timeout
+    faults: dict = dataclasses.field(default_factory=dict)  # kind -> count: segmenter_exception, shape_mismatch, timeout, job_lost, submit_error
     last_error: str = ""  # the last failure's message (shortened)
     in_flight: bool = False  # a call is running (or an abandoned one has not returned yet)
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
+class SegmentationPoll:
+    """What the executor knows about a call: ``state`` "running" | "done" | "unknown" (never
+    submitted here, abandoned, or dropped from the finished-call cache)."""
+
+    state: str
+    result: object = None  # done: the call's return value (None if it raised)
+    error: str = ""  # done: "Type: message" if the call raised
+
+
+class SegmentationExecutor(Protocol):
+    """Runs segmentation calls off the Drake loop, named by integer ids. ``submit`` returns None
+    while it cannot take a call (an abandoned call's thread has not returned yet)."""
+
+    def submit(self, run: Callable[[], object]) -> int | None: ...
+
+    def poll(self, job_id: int) -> SegmentationPoll: ...
+
+    def abandon(self, job_id: int) -> None: ...
+
+    def clock(self) -> float: ...
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
 class _Job:
+    job_id: int  # the executor's id (the Context holds nothing else of the call)
     frame: RgbdFrame  # the frame being segmented
     submitted_at: float  # Drake time
-    future: object  # concurrent.futures.Future-like: done(), result(), exception()
-    abandoned: bool = False
+    submitted_clock: float  # the executor's clock
 
 
 @dataclasses.dataclass(frozen=True, kw_only=True)
@@ -75,7 +107,7 @@ class SegmentationState:
     published: RgbdFrame = dataclasses.field(default_factory=RgbdFrame)  # what the rgbd port answers
     last_submitted: float = -math.inf  # timestamp of the last frame submitted
 
-    def __deepcopy__(self, memo):  # immutable (frames are never written in place); futures do not copy
+    def __deepcopy__(self, memo):  # immutable, and frames are never written in place: clones share it
         return self
 
 
@@ -92,29 +124,34 @@ def unknown_labels(frame: RgbdFrame) -> RgbdFrame:
     return dataclasses.replace(frame, labels=np.zeros(shape, np.int32))
 
 
-def _collect(st: SegmentationState, now: float, cfg: AsyncSegmentationConfig) -> SegmentationState:
+def _fail(status: SegmentationStatus, kind: str, message: str) -> SegmentationStatus:
+    return dataclasses.replace(status, failed=status.failed + 1, faults=_bump(status.faults, kind),
+                               last_error=message[:300])
+
+
+def _collect(st: SegmentationState, now: float, executor: SegmentationExecutor,
+             cfg: AsyncSegmentationConfig) -> SegmentationState:
     job, status = st.job, st.status
     if job is None:
         return st
-    if not job.future.done():
-        if not job.abandoned and now - job.submitted_at > cfg.timeout_s:
+    poll = executor.poll(job.job_id)
+    if poll.state == "running":
+        if now - job.submitted_at > cfg.timeout_s or executor.clock() - job.submitted_clock > cfg.timeout_s:
+            executor.abandon(job.job_id)
             status = dataclasses.replace(status, timeouts=status.timeouts + 1, faults=_bump(status.faults, "timeout"),
                                          last_error=f"no answer within {cfg.timeout_s} s")
-            return dataclasses.replace(st, status=status, job=dataclasses.replace(job, abandoned=True))
+            return dataclasses.replace(st, status=status, job=None)
         return st
-    if job.abandoned:  # its slot is free again; the late answer is dropped
-        return dataclasses.replace(st, job=None)
-    exc = concurrent.futures.CancelledError("cancelled") if job.future.cancelled() else job.future.exception()
     labelled = st.labelled
-    if exc is not None:
-        status = dataclasses.replace(status, failed=status.failed + 1, faults=_bump(status.faults, "segmenter_exception"),
-                                     last_error=f"{type(exc).__name__}: {exc}"[:300])
+    if poll.state != "done":
+        status = _fail(status, "job_lost", f"the executor no longer knows call {job.job_id}")
+    elif poll.error:
+        status = _fail(status, "segmenter_exception", poll.error)
     else:
-        res = job.future.result()
-        labels = np.asarray(getattr(res, "labels", np.zeros((0, 0))))
-        if labels.shape != np.asarray(job.frame.depth).shape:
-            status = dataclasses.replace(status, failed=status.failed + 1, faults=_bump(status.faults, "shape_mismatch"),
-                                         last_error=f"labels {labels.shape} vs depth {np.asarray(job.frame.depth).shape}")
+        labels = np.asarray(getattr(poll.result, "labels", np.zeros((0, 0))))
+        depth_shape = np.asarray(job.frame.depth).shape
+        if labels.shape != depth_shape:
+            status = _fail(status, "shape_mismatch", f"labels {labels.shape} vs depth {depth_shape}")
         else:
             latency = max(0.0, now - job.submitted_at)
             labelled = dataclasses.replace(job.frame, labels=labels.astype(np.int32, copy=False))
@@ -124,22 +161,23 @@ def _collect(st: SegmentationState, now: float, cfg: AsyncSegmentationConfig) ->
     return dataclasses.replace(st, status=status, job=None, labelled=labelled)
 
 
-def segmentation_step(st: SegmentationState, frame: RgbdFrame, now: float, submit,
-                      cfg: AsyncSegmentationConfig) -> SegmentationState:
+def segmentation_step(st: SegmentationState, frame: RgbdFrame, now: float, segmenter,
+                      executor: SegmentationExecutor, cfg: AsyncSegmentationConfig) -> SegmentationState:
     """One update: collect / abandon the call in flight, submit the newest frame, choose what to
-    publish. ``submit(frame) -> future``; never waits on it (module doc)."""
-    st = _collect(st, now, cfg)
+    publish (module doc). Never waits on the executor."""
+    st = _collect(st, now, executor, cfg)
     if st.job is None and frame.valid and frame.timestamp != st.last_submitted:
         try:
-            fut = submit(frame)
+            job_id = executor.submit(lambda f=frame: segmenter.segment(f))
         except Exception as e:  # noqa: BLE001 - a broken executor is a counted failure, not a crash
-            status = dataclasses.replace(st.status, failed=st.status.failed + 1,
-                                         faults=_bump(st.status.faults, "submit_error"), last_error=str(e)[:300])
-            st = dataclasses.replace(st, status=status, last_submitted=frame.timestamp)
+            st = dataclasses.replace(st, status=_fail(st.status, "submit_error", f"{type(e).__name__}: {e}"),
+                                     last_submitted=frame.timestamp)
         else:
-            st = dataclasses.replace(st, job=_Job(frame=frame, submitted_at=now, future=fut),
-                                     last_submitted=frame.timestamp,
-                                     status=dataclasses.replace(st.status, submitted=st.status.submitted + 1))
+            if job_id is not None:  # None: an abandoned call still runs; try again next update
+                st = dataclasses.replace(st, job=_Job(job_id=int(job_id), frame=frame, submitted_at=now,
+                                                      submitted_clock=executor.clock()),
+                                         last_submitted=frame.timestamp,
+                                         status=dataclasses.replace(st.status, submitted=st.status.submitted + 1))
     status = dataclasses.replace(st.status, in_flight=st.job is not None)
     if st.labelled.valid and now - st.labelled.timestamp <= cfg.max_label_age_s:
         published = st.labelled
@@ -151,36 +189,85 @@ def segmentation_step(st: SegmentationState, frame: RgbdFrame, now: float, submi
     return dataclasses.replace(st, status=status, published=published)
 
 
-class DaemonExecutor:
-    """``submit(fn, *args) -> concurrent.futures.Future``, each call in its own daemon thread (a
-    hung segmenter never blocks interpreter exit; AsyncSegmentation keeps at most one running)."""
+@dataclasses.dataclass(kw_only=True)
+class _ThreadJob:
+    done: threading.Event = dataclasses.field(default_factory=threading.Event)
+    result: object = None
+    error: str = ""
+    abandoned: bool = False
 
-    def submit(self, fn, *args) -> concurrent.futures.Future:
-        fut: concurrent.futures.Future = concurrent.futures.Future()
 
-        def run():
-            if not fut.set_running_or_notify_cancel():
-                return
-            try:
-                fut.set_result(fn(*args))
-            except BaseException as e:  # noqa: BLE001 - handed to the collecting update
-                fut.set_exception(e)
+class ThreadedSegmentationExecutor:
+    """Each call on its own daemon thread (a hung segmenter never blocks interpreter exit); at most
+    ``max_threads`` threads alive, abandoned ones included (``submit`` returns None meanwhile). The
+    ``keep_finished`` most recent results stay pollable (a cloned Context collects the same one)."""
 
-        threading.Thread(target=run, name="segmenter-call", daemon=True).start()
-        return fut
+    def __init__(self, clock: Callable[[], float] = time.monotonic, max_threads: int = 1, keep_finished: int = 8):
+        self._clock = clock
+        self._max = max(1, int(max_threads))
+        self._keep = int(keep_finished)
+        self._lock = threading.Lock()
+        self._ids = itertools.count(1)
+        self._jobs: dict[int, _ThreadJob] = {}
+        self._finished: collections.deque = collections.deque()
+        self._alive = 0
+
+    def clock(self) -> float:
+        return self._clock()
+
+    def submit(self, run: Callable[[], object]) -> int | None:
+        with self._lock:
+            if self._alive >= self._max:
+                return None
+            self._alive += 1
+            job_id = next(self._ids)
+            job = self._jobs[job_id] = _ThreadJob()
+        threading.Thread(target=self._work, args=(job_id, job, run), name=f"segmenter_call_{job_id}",
+                         daemon=True).start()
+        return job_id
+
+    def _work(self, job_id: int, job: _ThreadJob, run) -> None:
+        try:
+            result, error = run(), ""
+        except BaseException as e:  # noqa: BLE001 - reported through poll(), never raised in the loop
+            result, error = None, f"{type(e).__name__}: {e}"
+        with self._lock:
+            self._alive -= 1
+            job.result, job.error = result, error
+            if not job.abandoned:
+                self._finished.append(job_id)
+                while len(self._finished) > self._keep:
+                    self._jobs.pop(self._finished.popleft(), None)
+        job.done.set()
+
+    def poll(self, job_id: int) -> SegmentationPoll:
+        with self._lock:
+            job = self._jobs.get(int(job_id))
+            if job is None or job.abandoned:
+                return SegmentationPoll(state="unknown")
+            if not job.done.is_set():
+                return SegmentationPoll(state="running")
+            return SegmentationPoll(state="done", result=job.result, error=job.error)
+
+    def abandon(self, job_id: int) -> None:
+        with self._lock:
+            job = self._jobs.pop(int(job_id), None)
+            if job is not None:
+                job.abandoned = True
 
 
 class AsyncSegmentation(LeafSystem):
     """Input ``rgbd_in`` (RgbdFrame, the camera's); outputs ``rgbd`` (the labelled frame, module
     doc) and ``segmentation_status`` (SegmentationStatus). Periodic unrestricted update."""
 
-    def __init__(self, segmenter: Segmenter, config: AsyncSegmentationConfig | None = None, executor=None):
+    def __init__(self, segmenter: Segmenter, config: AsyncSegmentationConfig | None = None,
+                 executor: SegmentationExecutor | None = None):
         super().__init__()
         self._segmenter = segmenter
         self._config = cfg = config or AsyncSegmentationConfig()
         if not (cfg.period_s > 0 and cfg.timeout_s > 0 and cfg.max_label_age_s >= 0):
             raise ValueError("AsyncSegmentationConfig: period_s and timeout_s must be > 0, max_label_age_s >= 0")
-        self._executor = executor if executor is not None else DaemonExecutor()
+        self._executor = executor if executor is not None else ThreadedSegmentationExecutor()
         name = str(segmenter.describe().get("segmenter", type(segmenter).__name__))
         self._rgbd = self.DeclareAbstractInputPort("rgbd_in", AbstractValue.Make(RgbdFrame()))
         self._state = self.DeclareAbstractState(AbstractValue.Make(
@@ -204,6 +291,6 @@ class AsyncSegmentation(LeafSystem):
 
     def _update(self, context: Context, state: State) -> None:
         frame = self._rgbd.Eval(context) if self._rgbd.HasValue(context) else RgbdFrame()
-        st = segmentation_step(self._get(context), frame, context.get_time(),
-                               lambda f: self._executor.submit(self._segmenter.segment, f), self._config)
+        st = segmentation_step(self._get(context), frame, context.get_time(), self._segmenter, self._executor,
+                               self._config)
         state.get_mutable_abstract_state(self._state).set_value(st)
