@@ -327,6 +327,22 @@ def test_simulated_backends_behind_the_service():
     assert (got == want).mean() > 0.99  # the same simulated segmenter, through instances
 
 
+def test_segmenter_service_needs_neither_drake_nor_torch():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    # A GPU server runs the service from its own environment (no drake, its own torch).
+    code = ("import sys; sys.modules['pydrake'] = None; sys.modules['torch'] = None; sys.modules['open3d'] = None; "
+            "from systems.perception.remote_segmenter import create_app, RemoteSegmenter, RemoteSegmenterConfig, "
+            "SimulatedInstanceBackend; from systems.perception.segmentation import GroundTruthSegmenter; "
+            "create_app(SimulatedInstanceBackend(GroundTruthSegmenter())); RemoteSegmenter(RemoteSegmenterConfig()).close(); "
+            "print('ok')")
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
 def test_labels_to_instances_round_trip():
     frame = _frame()
     names = {c.id: c.name.replace("_", " ") for c in categories.all_categories() if c.id}
