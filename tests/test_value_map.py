@@ -102,16 +102,17 @@ def _decide(state, cand, m_bar, m_fa=None, robot=(0, 0), targets=None, occ=None,
 
 def test_selector_argmax_hysteresis_and_change_rate():
     cand = np.array([[3.0, 0.0], [0.0, 3.0]])
-    st, d = _decide(SelectorState(), cand, [1.0, 0.5])
+    hyst = SelectorParams(explore_commit_radius=None)  # hysteresis alone (commitment: below)
+    st, d = _decide(SelectorState(), cand, [1.0, 0.5], params=hyst)
     assert np.allclose(d.goal_xy, [3, 0]) and d.reason == "argmax"
     # The other candidate becomes slightly better: hysteresis keeps the goal.
-    st, d = _decide(st, cand, [0.95, 1.0])
+    st, d = _decide(st, cand, [0.95, 1.0], params=hyst)
     assert np.allclose(d.goal_xy, [3, 0]) and d.reason == "hysteresis"
     # Clearly better: switch.
-    st, d = _decide(st, cand, [0.5, 1.0])
+    st, d = _decide(st, cand, [0.5, 1.0], params=hyst)
     assert np.allclose(d.goal_xy, [0, 3])
     # FAVM flips the argmax: counted as a waypoint change.
-    st, d = _decide(st, cand, [0.0, 1.0], m_fa=np.array([1.0, 0.0]))
+    st, d = _decide(st, cand, [0.0, 1.0], m_fa=np.array([1.0, 0.0]), params=hyst)
     assert d.changed_by_favm and st.favm_decisions == 1 and waypoint_change_rate(st) == 1.0
     assert np.allclose(fuse_affordance(np.array([0.0, 1.0]), np.array([1.0, 0.0]), 0.5), [0.5, 0.5])
     with pytest.raises(ValueError):
@@ -126,14 +127,15 @@ def test_commitment_keeps_a_moved_frontier_until_it_is_reached_or_excluded():
     # The other candidate is far better and the frontier's centroid moved 0.8 m as it was seen:
     # hysteresis alone would switch (match_radius 0.5 m); commitment follows the moved frontier.
     cand = np.array([[3.8, 0.0], [0.0, 3.0]])
-    assert np.allclose(_decide(st, cand, [0.0, 1.0])[1].goal_xy, [0, 3])
+    assert np.allclose(_decide(st, cand, [0.0, 1.0], params=SelectorParams(explore_commit_radius=None))[1].goal_xy, [0, 3])
     st2, d = _decide(st, cand, [0.0, 1.0], params=params)
     assert np.allclose(d.goal_xy, [3.8, 0]) and d.reason == "committed"
-    # A future arrived since the last decision: the values decide (with hysteresis) again.
+    # No commitment this decision (the frontier policy; a future arrived since the last one):
+    # the values decide (with hysteresis) again.
     sel = select_waypoint(st, candidates_xy=cand, m_bar=np.array([0.0, 1.0]), m_fa=None,
                           robot_xy=np.zeros(2), target_points_xy=None,
                           reachable=traversable_mask(_room(free_box=(-2, -2, 8, 8)), 0.3),
-                          occ=_room(free_box=(-2, -2, 8, 8)), params=params, fresh_future=True)[1]
+                          occ=_room(free_box=(-2, -2, 8, 8)), params=params, commit=False)[1]
     assert np.allclose(sel.goal_xy, [0, 3])
     # Excluded (reached, blacklisted or no longer revealing): the values decide again.
     st3, d = _decide(st2, cand, [0.0, 1.0], params=params, excluded=np.array([True, False]))

@@ -608,7 +608,8 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
                                           closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),
                                           is_frontier=cand.is_frontier, stop_pending=st.stop_votes > 0,
-                                          fresh_future=(m_fa is not None and favm.age_s <= params.decision_period))
+                                          commit=(params.policy == "value_map" and not
+                                                  (m_fa is not None and favm.age_s <= params.decision_period)))
     if (prev.goal_kind == "explore" and prev.goal_xy is not None
             and np.linalg.norm(prev.goal_xy - vm.robot_xy) > params.selector.reach_radius
             and sel_state.goal_kind == "explore" and sel_state.goal_xy is not None

@@ -32,7 +32,7 @@ class SelectorParams:
     # centroid moved as it was seen. The min-max normalised values move by 0.1-0.15 between two
     # decisions from the robot's own motion (travel discount, heading prior), which beat the
     # hysteresis and sent the robot 4-6 m away from a frontier 1 m ahead. None: hysteresis only.
-    explore_commit_radius: float | None = None
+    explore_commit_radius: float | None = 1.0
     reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
     # m, STOP when the base is this close (horizontal) to observed target points. Those lie on the
     # target's surface, i.e. inside its footprint, so this is within success_distance (1.0 m of
@@ -235,7 +235,7 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
                     is_frontier: np.ndarray | None = None,
                     target_reachable: np.ndarray | None = None,
                     stop_pending: bool = False, stop_allowed: bool = True,
-                    evidence: str = "verified", fresh_future: bool = False) -> tuple[SelectorState, Decision]:
+                    evidence: str = "verified", commit: bool = True) -> tuple[SelectorState, Decision]:
     """One decision. Pure: returns the new selector state and the decision.
 
     ``excluded``: candidates not to choose (reached or blacklisted exploration goals; their m
@@ -247,9 +247,10 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
     stand (default ``reachable``); ``stop_pending``: the previous decision voted STOP (then the
     vote is confirmed within ``stop_confirm_distance``); ``stop_allowed`` False: the target points
     are a glimpse not yet verified (go and look again; never STOP on them), ``evidence`` names them
-    in the decision's reason; ``fresh_future``: a future arrived since the last decision (the
-    commitment, ``explore_commit_radius``, does not hold against new evidence: the values decide
-    with hysteresis, as the paper's argmax does)."""
+    in the decision's reason; ``commit`` False: no commitment this decision
+    (``explore_commit_radius``; the navigator passes False for the frontier policy, whose
+    nearest-frontier choice has no value jitter, and when a future arrived since the last
+    decision: new evidence re-decides, with hysteresis, as the paper's argmax does)."""
     robot_xy = np.asarray(robot_xy, float)
     st = dataclasses.replace(state, decisions=state.decisions + 1)
     cand = np.asarray(candidates_xy, float).reshape(-1, 2)
@@ -330,7 +331,7 @@ def select_waypoint(state: SelectorState, *, candidates_xy: np.ndarray, m_bar: n
         if np.linalg.norm(st.goal_xy - robot_xy) > params.reach_radius:
             d = np.linalg.norm(cand - st.goal_xy, axis=1)
             j = int(np.argmin(d))
-            if params.explore_commit_radius is not None and not fresh_future:
+            if params.explore_commit_radius is not None and commit:
                 ok = d <= params.explore_commit_radius
                 if excluded is not None:
                     ok &= ~np.asarray(excluded, bool)
