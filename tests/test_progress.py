@@ -249,51 +249,36 @@ def test_navigator_stops_ping_ponging_between_two_waypoints():
     from systems.control.local_planner import PlannerStatus
     from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
     from systems.decision.value_map import Candidates
+    from systems.decision.waypoint_selector import SelectorParams
 
     base = _navigator_inputs()
     xy = np.array([[5.0, 1.0], [1.0, 5.0], [3.0, 3.0]])
     cand = Candidates(xy=xy, is_frontier=np.ones(3, bool), distance=np.linalg.norm(xy - base.robot_xy, axis=1))
-    from systems.decision.waypoint_selector import SelectorParams
+
+    def run(params, n):
+        st, chosen = NavigatorState(), []
+        for k in range(n):
+            held = st.selector.goal_xy
+            j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
+            m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])  # the other one wins
+            vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand,
+                                                                         m_bar=np.array(m)))
+            st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k,
+                                         planner=PlannerStatus(status="tracking"))
+            chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
+        return st, chosen
 
     hyst = SelectorParams(explore_commit_radius=None)  # the flip needs hysteresis-only selection
     params = NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all", selector=hyst)
     assert params.max_goal_abandons == 2
-    st, chosen = NavigatorState(), []
-    for k in range(12):
-        held = st.selector.goal_xy
-        j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
-        m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])  # the other one wins
-        vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand,
-                                                                     m_bar=np.array(m)))
-        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k,
-                                     planner=PlannerStatus(status="tracking"))
-        chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
+    st, chosen = run(params, 12)
     assert chosen[:4] == [0, 1, 0, 1], chosen  # the flip
     assert set(chosen[4:]) == {1}, chosen  # waypoint 0, given up twice, is not chosen again
     assert len(st.abandoned_goals) == 3
-    off = NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all", max_goal_abandons=10**6,
-                          selector=hyst)
-    st, chosen = NavigatorState(), []
-    for k in range(8):
-        held = st.selector.goal_xy
-        j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
-        m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])
-        vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand, m_bar=np.array(m)))
-        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=off, time=0.5 * k,
-                                     planner=PlannerStatus(status="tracking"))
-        chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
-    assert chosen == [0, 1] * 4  # without the rule: the loop of calibration occlusion:5004
+    off = dataclasses.replace(params, max_goal_abandons=10**6)
+    assert run(off, 8)[1] == [0, 1] * 4  # without the rule: the loop of calibration occlusion:5004
     # With the commitment (the default) there is no flip: the first waypoint is kept until reached.
-    committed = NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all")
-    st, chosen = NavigatorState(), []
-    for k in range(8):
-        held = st.selector.goal_xy
-        j = -1 if held is None else int(np.argmin(np.linalg.norm(xy - held, axis=1)))
-        m = {0: [0.5, 1.0, 0.1], 1: [1.0, 0.5, 0.1]}.get(j, [1.0, 0.9, 0.1])
-        vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand, m_bar=np.array(m)))
-        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=committed, time=0.5 * k,
-                                     planner=PlannerStatus(status="tracking"))
-        chosen.append(int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1))))
+    st, chosen = run(NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all"), 8)
     assert chosen == [0] * 8 and st.abandoned_goals == ()
 
 

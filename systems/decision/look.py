@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 
+from systems.nputil import has_4_neighbour
 from systems.types import FREE, UNKNOWN, OccupancyMap
 
 
@@ -51,13 +52,7 @@ def frontier_unknown_cells(occ: OccupancyMap, robot_xy, radius: float, min_range
     if r1 <= r0 or c1 <= c0:
         return np.zeros((0, 2))
     win = cells[r0:r1, c0:c1]
-    free = win == FREE
-    near_free = np.zeros_like(free)
-    near_free[1:] |= free[:-1]
-    near_free[:-1] |= free[1:]
-    near_free[:, 1:] |= free[:, :-1]
-    near_free[:, :-1] |= free[:, 1:]
-    rr, cc = np.nonzero((win == UNKNOWN) & near_free)
+    rr, cc = np.nonzero((win == UNKNOWN) & has_4_neighbour(win == FREE))
     xy = occ.cell_to_world(rr + r0, cc + c0)
     d = np.hypot(xy[:, 0] - robot_xy[0], xy[:, 1] - robot_xy[1]) if len(xy) else np.zeros(0)
     return xy[(d >= min_range) & (d <= radius)]

@@ -5,6 +5,7 @@ import dataclasses
 import numpy as np
 from scipy import ndimage
 
+from systems.nputil import has_4_neighbour
 from systems.types import FREE, UNKNOWN, OccupancyMap
 
 
@@ -33,14 +34,7 @@ def extract_frontiers(occ: OccupancyMap, min_cells: int = 5, bbox: tuple = ()) -
         r0, r1, c0, c1 = bbox
         r0, c0 = max(0, r0 - 1), max(0, c0 - 1)
         cells = cells[r0:min(cells.shape[0], r1 + 2), c0:min(cells.shape[1], c1 + 2)]
-    free = cells == FREE
-    unk = cells == UNKNOWN
-    near_unk = np.zeros_like(unk)
-    near_unk[1:] |= unk[:-1]
-    near_unk[:-1] |= unk[1:]
-    near_unk[:, 1:] |= unk[:, :-1]
-    near_unk[:, :-1] |= unk[:, 1:]
-    front = free & near_unk
+    front = (cells == FREE) & has_4_neighbour(cells == UNKNOWN)
     if not front.any():
         return []
     lab, n = ndimage.label(front, structure=np.ones((3, 3), bool))
