@@ -22,6 +22,7 @@ import dataclasses
 from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from models.go2.params import Go2Params, load_go2_params
+from systems.control.collision_monitor import AddCollisionMonitor, CollisionMonitorConfig
 from systems.control.grid_search import reachable_clearance
 from systems.control.local_planner_system import LocalPlanner
 from systems.control.planner_config import LocalPlannerConfig, passage_radius
@@ -54,6 +55,9 @@ class NavigatorConfig:
     imagination: AsyncImaginationParams = dataclasses.field(default_factory=AsyncImaginationParams)
     world_model: str = "layout"  # layout | oracle | noisy_oracle | none | remote (systems/imagination/world_models/registry.py)
     language_prior: str = "minilm"  # "minilm" (the shipped table) | "uniform" (labelled no-prior)
+    # The last check before the robot, on raw depth points (systems/control/collision_monitor.py);
+    # ``enabled`` False (default): not added, runs are as before.
+    collision_monitor: CollisionMonitorConfig = dataclasses.field(default_factory=CollisionMonitorConfig)
 
 
 def make_task(target: str | None, instruction: str | None) -> NavigationTask:
@@ -106,6 +110,7 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     builder.Connect(planner.GetOutputPort("velocity_command"), mux.GetInputPort("planner_command"))
     builder.Connect(sel.GetOutputPort("spin_command"), mux.GetInputPort("spin_command"))
     systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior, go2=go2, name=name,
+                   collision_monitor_config=config.collision_monitor,
                    rgbd_inputs=[mapper.GetInputPort("rgbd")],
                    X_WB_inputs=[vm.GetInputPort("X_WB"), planner.GetInputPort("X_WB")],
                    base_velocity_inputs=[planner.GetInputPort("base_velocity")])
@@ -146,8 +151,11 @@ def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_vel
                      safety: bool = True, safety_config: SafetyConfig | None = None):
     """Wires station output ports (or exported inputs' sources) into the navigator's inputs.
 
-    With ``velocity_command`` and ``safety`` (default), the command passes through a
-    systems/safety.SafetyFilter (go2.yaml clamp + 0.5 s camera-frame watchdog; in feedthrough
+    With ``velocity_command``, the command passes, in this fixed order, through the
+    CollisionMonitor (systems/control/collision_monitor.py; only when the navigator config's
+    ``collision_monitor.enabled``; named ``{name}_collision_monitor``, returned in
+    ``nav["collision_monitor"]``, on the simulated and the hardware station alike) and, with
+    ``safety`` (default), a systems/safety.SafetyFilter (go2.yaml clamp + 0.5 s camera-frame watchdog; in feedthrough
     mode, so a fault-free simulation run is unchanged) named ``{name}_safety``, returned in
     ``nav["safety"]`` (its ``safety_status`` port counts the faults). The hardware station has
     its own filter inside: pass ``safety=False`` there."""
@@ -160,6 +168,12 @@ def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_vel
     if velocity_command is None:
         return
     command = nav["mux"].GetOutputPort("velocity_command")
+    cm_config = nav.get("collision_monitor_config")
+    if cm_config is not None and cm_config.enabled:
+        monitor = AddCollisionMonitor(builder, nav["go2"], cm_config, command=command, rgbd=rgbd, X_WB=X_WB,
+                                      name=f"{nav['name']}_collision_monitor")
+        nav["collision_monitor"] = monitor
+        command = monitor.GetOutputPort("velocity_command")
     if safety:
         cfg = safety_config or SafetyConfig(feedthrough=True)
         filt = AddSafetyFilter(builder, nav["go2"].limits, cfg, command=command, rgbd=rgbd,
@@ -180,7 +194,15 @@ def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2
         index = builder.ExportInput(s[key][0], port_name)
         for port in s[key][1:]:
             builder.ConnectInput(index, port)
-    builder.ExportOutput(s["mux"].GetOutputPort("velocity_command"), "velocity_command")
+    command = s["mux"].GetOutputPort("velocity_command")
+    if config.collision_monitor.enabled:  # the same fixed place as in ConnectNavigator: after the mux
+        monitor = AddCollisionMonitor(builder, s["go2"], config.collision_monitor, command=command,
+                                      name="nav_collision_monitor")
+        for port_name in ("rgbd", "X_WB"):
+            builder.ConnectInput(port_name, monitor.GetInputPort(port_name))
+        command = monitor.GetOutputPort("velocity_command")
+        builder.ExportOutput(monitor.GetOutputPort("collision_monitor_status"), "collision_monitor_status")
+    builder.ExportOutput(command, "velocity_command")
     builder.ExportOutput(s["selector"].GetOutputPort("navigator_status"), "navigator_status")
     builder.ExportOutput(s["selector"].GetOutputPort("navigator_state"), "navigator_state")
     builder.ExportOutput(s["selector"].GetOutputPort("goal"), "goal")

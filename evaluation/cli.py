@@ -93,3 +93,16 @@ def check_world_model(name: str, option: str = "--world-model") -> str:
     from systems.imagination.world_models.registry import WORLD_MODEL_NAMES  # noqa: PLC0415
 
     return check_known(f"world model ({option})", name, WORLD_MODEL_NAMES)
+
+
+def check_collision_monitor(value: str | None, option: str = "--collision-monitor") -> str:
+    """``value`` ("" / None: not given) if it is on, off or a readable CollisionMonitorConfig YAML file."""
+    if not value:
+        return ""
+    from evaluation.episode import collision_monitor_config_of  # noqa: PLC0415
+
+    try:
+        collision_monitor_config_of(value)
+    except ValueError as e:
+        raise UsageError(f"{option}: {e}") from None
+    return value

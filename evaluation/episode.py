@@ -22,8 +22,10 @@ import math
 import time
 import traceback
 import zlib
+from pathlib import Path
 
 import numpy as np
+import yaml
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
@@ -34,6 +36,7 @@ from models.go2.params import load_go2_params
 from scenes.grid import build_nav_grid, ground_truth_radius
 from scenes.ground_truth import GroundTruth
 from scenes.scenario import Scenario
+from systems.control.collision_monitor import CollisionMonitorConfig, load_collision_monitor_config
 from systems.decision.navigator_system import NavigatorParams
 from systems.perception.rgbd_sensor import SensorConfig
 
@@ -75,6 +78,10 @@ class EpisodeConfig:
     # Record a per-decision-step trace (evaluation/trace.py): result["trace"] is then an
     # EpisodeTrace object (not JSON: callers pop it and save it, e.g. trace.save(path)).
     trace: bool = False
+    # The collision monitor (systems/control/collision_monitor.py): "" = the navigator config's own
+    # (CollisionMonitorConfig.enabled, off by default), "on" (defaults, enabled), "off", or a YAML
+    # file of CollisionMonitorConfig fields (enabled unless the file says otherwise).
+    collision_monitor: str = ""
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -147,6 +154,27 @@ def navigator_config_for_variant(variant: str, seed: int = 0, *, world_model: st
                                navigator=dataclasses.replace(cfg.navigator, selector=sel))
 
 
+def collision_monitor_config_of(spec: str) -> CollisionMonitorConfig:
+    """The CollisionMonitorConfig of a --collision-monitor value: on | off | a YAML file (a file's
+    monitor is enabled unless it says ``enabled: false``); ValueError names a bad value."""
+    text = str(spec).strip()
+    if text == "on":
+        return CollisionMonitorConfig(enabled=True)
+    if text == "off":
+        return CollisionMonitorConfig(enabled=False)
+    path = Path(text)
+    if not path.is_file():
+        raise ValueError(f"collision monitor {spec!r}: expected on, off or a YAML file of CollisionMonitorConfig fields")
+    raw = yaml.safe_load(path.read_text()) or {}
+    if not isinstance(raw, dict):
+        raise ValueError(f"collision monitor file {spec}: expected a mapping of CollisionMonitorConfig fields")
+    raw.setdefault("enabled", True)
+    try:
+        return load_collision_monitor_config(data=yaml.safe_dump(raw))
+    except RuntimeError as e:  # yaml_load_typed: an unknown key or a wrong type
+        raise ValueError(f"collision monitor file {spec}: {e}") from None
+
+
 def _base_result(scenario: Scenario, cfg: EpisodeConfig) -> dict:
     return dict(scenario=scenario.name, variant=cfg.variant, outcome="error", success=False, spl=0.0,
                 dtg_m=float("nan"), path_length_m=0.0, shortest_path_m=float("nan"), steps=0, sim_time_s=0.0,
@@ -208,6 +236,8 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
         nav_seed = cfg.seed if cfg.variant != "random" else random_policy_seed(cfg.seed, scenario.name)
         nav_cfg = cfg.navigator or navigator_config_for_variant(cfg.variant, nav_seed, world_model=cfg.world_model,
                                                                 latency=cfg.latency, wait=cfg.wait)
+        if cfg.collision_monitor:
+            nav_cfg = dataclasses.replace(nav_cfg, collision_monitor=collision_monitor_config_of(cfg.collision_monitor))
         task = make_task(scenario.target, scenario.instruction)
         segmenter = None
         if cfg.segmenter == "noisy":
@@ -374,6 +404,10 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
         faults.update({f"safety.{k}": int(v) for k, v in ss.faults.items() if v})
         out["safety_stop_ticks"] = int(ss.stop_ticks)
     out["faults"] = faults
+    if "collision_monitor" in nav:  # issue 17 item 1: every intervention of the last check before the robot
+        cm = nav["collision_monitor"]
+        cms = cm.GetOutputPort("collision_monitor_status").Eval(cm.GetMyContextFromRoot(context))
+        out["collision_monitor"] = dict(enabled=True, mode=cm.config.mode, **cms.counts())
     if "imagination" in nav:
         ist = nav["imagination"].GetOutputPort("imagination_status").Eval(nav["imagination"].GetMyContextFromRoot(context))
         out["triggers"] = ist.triggers
@@ -407,6 +441,9 @@ def summary_line(r: dict) -> str:
     if r.get("triggers"):
         line += (f" triggers={r['triggers']} lat/trig={f(r.get('latency_per_trigger_s'), '{:.2f}')}s "
                  f"wait={f(100 * r.get('wait_ratio', 0.0), '{:.1f}')}% wp_change={f(100 * r.get('waypoint_change_rate', 0.0), '{:.0f}')}%")
+    if r.get("collision_monitor"):
+        cm = r["collision_monitor"]
+        line += f" cm=stops:{cm.get('stops', 0)}/slows:{cm.get('slows', 0)}/faults:{cm.get('faults', 0)}"
     if r.get("faults"):
         line += f" faults={r['faults']}"
     return line + (f" message={r['message']!r}" if r.get("message") else "")

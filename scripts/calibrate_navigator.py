@@ -7,6 +7,7 @@
 
 Each config overrides fields of the variant's NavigatorConfig: ``vm.NAME`` (ValueMapParams),
 ``nav.NAME`` (NavigatorParams), ``sel.NAME`` (SelectorParams), ``prog.NAME`` (ProgressParams), ``plan.NAME`` (LocalPlannerConfig),
+``cm.NAME`` (CollisionMonitorConfig; ``"cm.enabled": true`` turns the collision monitor on),
 ``_variant`` (default no_imagination). One JSON line per episode
 (name, seed, outcome, steps, spl, first sighting, failure class); with --traces DIR each episode's
 trace is kept there for the inspector; lines already in --out are skipped (resumable).
@@ -24,7 +25,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 
-OVERRIDE_PREFIXES = ("vm.", "nav.", "sel.", "prog.", "look.", "plan.", "_variant")
+OVERRIDE_PREFIXES = ("vm.", "nav.", "sel.", "prog.", "look.", "plan.", "cm.", "_variant")
 
 
 def navigator_config_of(overrides: dict):
@@ -36,7 +37,7 @@ def navigator_config_of(overrides: dict):
     bad = [k for k in overrides if not k.startswith(OVERRIDE_PREFIXES)]
     if bad:
         raise ValueError(f"unknown override(s) {', '.join(map(repr, bad))}: expected vm.NAME, nav.NAME, sel.NAME, "
-                         "prog.NAME, look.NAME, plan.NAME or _variant")
+                         "prog.NAME, look.NAME, plan.NAME, cm.NAME or _variant")
     variant = overrides.pop("_variant", "no_imagination")
     nav = navigator_config_for_variant(variant)
     vm = dataclasses.replace(nav.value_map, **{k[3:]: v for k, v in overrides.items() if k.startswith("vm.")})
@@ -46,7 +47,9 @@ def navigator_config_of(overrides: dict):
     npar = dataclasses.replace(nav.navigator, progress=prog, selector=sel, look=look,
                                **{k[4:]: v for k, v in overrides.items() if k.startswith("nav.")})
     plan = dataclasses.replace(nav.planner, **{k[5:]: v for k, v in overrides.items() if k.startswith("plan.")})
-    return variant, dataclasses.replace(nav, value_map=vm, navigator=npar, planner=plan)
+    # cm.NAME: CollisionMonitorConfig (systems/control/collision_monitor.py); "cm.enabled": true turns it on.
+    cm = dataclasses.replace(nav.collision_monitor, **{k[3:]: v for k, v in overrides.items() if k.startswith("cm.")})
+    return variant, dataclasses.replace(nav, value_map=vm, navigator=npar, planner=plan, collision_monitor=cm)
 
 
 def check_args(family: str, seeds_text: str, configs_text: str) -> tuple[list[int], dict]:
@@ -95,6 +98,8 @@ def _run(job):
                 seen=r["first_target_sighting_step"], message=r.get("message", ""),
                 failure_class=classify(r, trace), collisions=r.get("collisions"),
                 path_length_m=r.get("path_length_m"), maneuvers=r.get("planner_maneuvers"))
+    if "collision_monitor" in r:
+        line["collision_monitor"] = r["collision_monitor"]
     if trace_dir and trace is not None:
         write_atomic(Path(trace_dir) / trace_name(fam, name, seed), trace.to_bytes())
     return line

@@ -40,7 +40,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO))
 
-from evaluation.cli import ArgumentParser, UsageError, fail  # noqa: E402
+from evaluation.cli import ArgumentParser, UsageError, check_collision_monitor, fail  # noqa: E402
 from evaluation.runner import (EXECUTORS, EpisodeSpec, ExecutorError, import_ray, read_results,  # noqa: E402
                                run_specs)
 from evaluation.suites import (HM3D_PREFIX, SUITES, SuiteError, manifest_for_seeds, parse_seeds,  # noqa: E402
@@ -132,6 +132,7 @@ def check_run_options(args) -> RunOptions:
     bad = [m for m in modes if m not in INSTRUCTION_MODES]
     if bad:
         raise UsageError(f"--instruction: unknown mode(s) {', '.join(bad)}; known: {', '.join(INSTRUCTION_MODES)}")
+    check_collision_monitor(getattr(args, "collision_monitor", ""))
     return RunOptions(variants, wms, latencies, grid, list(dict.fromkeys(modes)))
 
 
@@ -155,12 +156,14 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
             runs += [(v, SWEEP_WORLD_MODEL, point, lat) for point in grid]
     runs = list(dict.fromkeys(runs))
     suite = getattr(args, "suite_name", None) or args.suite
+    cm = getattr(args, "collision_monitor", "") or ""  # only when given: the specs of other runs are unchanged
     specs = []
     for ep, (v, wm, point, lat), mode in itertools.product(episodes, runs, opts.modes):
         specs.append(EpisodeSpec(
             suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
             max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
-            extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat)),
+            extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat))
+            + ((("collision_monitor", cm),) if cm else ()),
             start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
             instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
             scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else "",
@@ -292,6 +295,9 @@ def make_parser() -> argparse.ArgumentParser:
                     "the ~2.5 s interpreter + pydrake start-up was +25-30 %% of the run with a fresh process per "
                     "episode, +4-7 %% with 8; a raise, crash or timeout still costs only that episode; 1: a fresh "
                     "process per episode)")
+    ap.add_argument("--collision-monitor", default="", metavar="on|off|FILE.yaml",
+                    help="the collision monitor before the robot (systems/control/collision_monitor.py); default: "
+                         "the navigator config's (off); results then carry collision_monitor {stops, slows, faults}")
     ap.add_argument("--out", required=True)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--retry-errors", action="store_true", help="with --resume, run episodes recorded as error again")

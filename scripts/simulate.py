@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 from diagrams.meshcat_viz import MakeLocalMeshcat
-from evaluation.cli import UsageError, check_file, check_known, fail, one_line, parse_resolution
+from evaluation.cli import (UsageError, check_collision_monitor, check_file, check_known, fail, one_line,
+                            parse_resolution)
 from evaluation.episode import VARIANTS, WORLD_MODELS, EpisodeConfig, run_episode, summary_line
 from evaluation.runner import json_safe
 from scenes.hm3d import Hm3dError
@@ -125,6 +126,7 @@ def check_args(args) -> tuple[int, int]:
     if args.max_steps is not None and args.max_steps <= 0:
         raise UsageError(f"--max-steps must be > 0 (got {args.max_steps})")
     check_scenario_spec(args.scenario, args.hm3d_scenes)
+    check_collision_monitor(args.collision_monitor)
     return resolution
 
 
@@ -193,6 +195,9 @@ def main(argv=None) -> int:
                     help="render colour/labels at this fraction of the resolution (0.5: ~2x faster sim)")
     ap.add_argument("--color-mode", default="shaded_labels", choices=("shaded_labels", "render"),
                     help="colour image: shaded from labels + depth (default, ~2x faster) or VTK's render")
+    ap.add_argument("--collision-monitor", default="", metavar="on|off|FILE.yaml",
+                    help="the collision monitor before the robot (systems/control/collision_monitor.py); "
+                         "default: the navigator config's (off)")
     ap.add_argument("--realtime", type=float, default=0.0,
                     help="target real-time rate when watching live (0 = as fast as possible)")
     wall0 = time.perf_counter()
@@ -218,7 +223,7 @@ def main(argv=None) -> int:
                             height=resolution[1], seed=args.seed, segmenter=args.segmenter,
                             world_model=args.world_model, latency=args.latency, wait=args.wait,
                             color_scale=args.color_scale, color_mode=args.color_mode,
-                            trace=bool(args.trace or args.trace_png))
+                            trace=bool(args.trace or args.trace_png), collision_monitor=args.collision_monitor)
         if args.record_data:
             cfg = dataclasses.replace(cfg, record_data=args.record_data,
                                       record_metadata=_recording_metadata(args, world_scenario(scenario), cfg))
