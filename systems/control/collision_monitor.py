@@ -17,9 +17,10 @@ raw sensor points and stops or slows the command. Here:
   ``memory_resolution`` cell (the newest), dropped after ``memory_time_s``. Each tick the memory is
   moved into the current base frame by the odometry since M (X_BM = X_WB^-1 X_WM), so a corner of
   furniture seen while approaching still counts when the robot turns and the camera looks away.
-- **Approach rule**: a point blocks only if the swept box comes closer to it than it is now
-  (by ``approach_tolerance``); so a robot already close to a wall may turn or drive away from it, or
-  along it, and only motion into it is refused.
+- **Approach rule**: a zone is entered when the swept box's clearance to the points (the least
+  distance to any) falls below the zone's margin AND below the clearance now (less
+  ``approach_tolerance``); so a robot already inside a zone (standing 2 cm from a wall) may turn or
+  drive away from it, or along it, and only motion that brings it closer to anything is refused.
 - **Zones** (``mode: zones``): STOP (zero command) if the box grown by ``stop_margin`` meets a point
   within ``stop_horizon_s``; else SLOW (the whole twist scaled by ``slow_factor``, the same path) if
   the box grown by ``slow_margin`` meets one within ``slow_horizon_s``.
@@ -48,8 +49,6 @@ reads its own command): a stopped robot is recovered by the navigator's progress
 run is exactly as before). Pure functions below; :class:`CollisionMonitor` is the thin system.
 """
 
-from __future__ import annotations
-
 import dataclasses
 import math
 
@@ -77,7 +76,7 @@ class CollisionMonitorConfig:
     mode: str = "zones"  # "zones" (stop + slow-down zones) | "ttc" (stop zone + time-to-collision scaling)
     stop_margin: float = 0.03  # m, the stop zone: the footprint box grown by this
     stop_horizon_s: float = 0.4  # s, zones: stop when the stop zone meets a point this soon (full command)
-    slow_margin: float = 0.10  # m, the slow-down zone: the box grown by this
+    slow_margin: float = 0.06  # m, the slow-down zone: the box grown by this (narrow passages leave ~7 cm a side)
     slow_horizon_s: float = 1.0  # s, zones: slow when the slow zone meets a point this soon
     slow_factor: float = 0.4  # zones: the twist is scaled by this while slowing
     ttc_s: float = 1.0  # s, ttc: scale the twist so the stop zone meets no point sooner than this
@@ -275,7 +274,8 @@ def box_distance(points: np.ndarray, poses: np.ndarray, half_length: float, half
 def first_contact_times(points_B: np.ndarray, twist, footprint: Footprint, margins, horizon: float,
                         config: CollisionMonitorConfig) -> list:
     """For each margin, the first time (s, at the full twist; inf = none within ``horizon``) at which
-    the box grown by it meets a point that the motion brings closer than it is now."""
+    the swept box's clearance to the points is below the margin and below its clearance now
+    (less ``approach_tolerance``): the approach rule of the module docstring."""
     twist = np.asarray(twist, float)
     out = [math.inf] * len(margins)
     R = footprint.circumscribed_radius
@@ -290,9 +290,10 @@ def first_contact_times(points_B: np.ndarray, twist, footprint: Footprint, margi
     times = np.linspace(0.0, horizon, n + 1)
     poses = rollout_poses((0.0, 0.0, 0.0), twist, times)
     d = box_distance(P, poses, footprint.length / 2, footprint.width / 2)
-    closer = d[1:] < d[0][None, :] - config.approach_tolerance
+    clearance_now = float(d[0].min())
+    ahead = d[1:].min(axis=1)  # the clearance at each later sample
     for i, m in enumerate(margins):
-        hit = np.flatnonzero((closer & (d[1:] < m)).any(axis=1))
+        hit = np.flatnonzero(ahead < min(m, clearance_now - config.approach_tolerance))
         if len(hit):
             out[i] = float(times[1 + hit[0]])
     return out

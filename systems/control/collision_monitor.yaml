@@ -6,7 +6,7 @@ period: 0.02             # s, tick on the plant's 0.02 s grid
 mode: zones              # zones | ttc
 stop_margin: 0.03        # m, stop zone = the go2.yaml footprint box grown by this
 stop_horizon_s: 0.4      # s
-slow_margin: 0.10        # m, slow-down zone
+slow_margin: 0.06        # m, slow-down zone
 slow_horizon_s: 1.0      # s
 slow_factor: 0.4
 ttc_s: 1.0               # s, ttc mode: no stop-zone contact sooner than this
