@@ -205,6 +205,7 @@ STAGES = [
     ("scenes.generator.benchmarks", "bench_generator"),
     ("bench_mapping", "bench_mapper"),
     ("systems.control.benchmarks", "bench_local_planner"),
+    ("systems.control.collision_monitor", "bench_collision_monitor"),
     ("systems.imagination.occluder_sampler", "bench_sampler"),
     ("systems.imagination.world_models.ply_io", "bench_ply"),
     ("systems.imagination.world_models.layout", "bench_layout"),

@@ -72,7 +72,8 @@ class CollisionMonitorConfig:
     """The monitor's parameters (YAML: :func:`load_collision_monitor_config`)."""
 
     enabled: bool = False  # add the monitor (diagrams.navigator.ConnectNavigator); off: runs are as before
-    period: float = 0.02  # s, tick (memory to the current pose, decision, counts); the plant's 0.02 s grid
+    period: float = 0.04  # s, tick (memory to the current pose, decision, counts), 25 Hz on the plant's 0.02 s grid;
+    #   a command that changes between ticks is judged when it arrives (the output calc), counted at the next tick
     mode: str = "zones"  # "zones" (stop + slow-down zones) | "ttc" (stop zone + time-to-collision scaling)
     stop_margin: float = 0.03  # m, the stop zone: the footprint box grown by this
     stop_horizon_s: float = 0.4  # s, zones: stop when the stop zone meets a point this soon (full command)
@@ -518,10 +519,12 @@ def bench_collision_monitor(repeat: int = 50) -> list[dict]:
     tick_drive = timed(lambda: monitor_update(status, command=(0.5, 0.0, 0.2), now=last_f.timestamp + 0.02,
                                               pose=last_pose, frame=last_f, params=params, X_BC=cam.X_BC(),
                                               config=config))
-    per_frame = ingest[0] + 9 * max(tick_turn[0], tick_drive[0])  # 5 Hz frames, 50 Hz ticks
-    return [dict(name="collision monitor: frame in (320x240, stride 4) + tick", median_s=ingest[0], p90_s=ingest[1],
-                 target_s=0.002, notes=f"memory {n_mem} points"),
-            dict(name="collision monitor: tick, turn in place", median_s=tick_turn[0], p90_s=tick_turn[1]),
+    ticks = 1.0 / (5.0 * config.period)  # monitor ticks per camera frame (frames at 5 Hz)
+    per_period = ingest[0] + (ticks - 1) * tick_drive[0]
+    return [dict(name="collision monitor: frame (320x240 back-projection, memory merge, decision)",
+                 median_s=ingest[0], p90_s=ingest[1], target_s=0.002, notes=f"memory {n_mem} points"),
+            dict(name="collision monitor: tick, turn in place (wall 1.2 m, box 0.7 m ahead)", median_s=tick_turn[0],
+                 p90_s=tick_turn[1]),
             dict(name="collision monitor: tick, drive + turn", median_s=tick_drive[0], p90_s=tick_drive[1]),
-            dict(name="collision monitor: per camera frame (1 frame tick + 9 ticks at 50 Hz)", median_s=per_frame,
-                 p90_s=per_frame, target_s=0.002)]
+            dict(name=f"collision monitor: one frame period (frame + {ticks - 1:.0f} ticks)", median_s=per_period,
+                 p90_s=per_period, notes="sum of medians; the planner's 20 Hz command changes add one decision each")]

@@ -2,7 +2,7 @@
 # loaded with yaml_load_typed: every key must be a field). This file is the defaults with the monitor
 # enabled: `--collision-monitor systems/control/collision_monitor.yaml` = `--collision-monitor on`.
 enabled: true
-period: 0.02             # s, tick on the plant's 0.02 s grid
+period: 0.04             # s, tick (25 Hz) on the plant's 0.02 s grid
 mode: zones              # zones | ttc
 stop_margin: 0.03        # m, stop zone = the go2.yaml footprint box grown by this
 stop_horizon_s: 0.4      # s
