@@ -53,7 +53,8 @@ sys.path.insert(0, str(ROOT / "scripts"))
 
 import numpy as np  # noqa: E402
 
-from evaluation.cli import ArgumentParser, UsageError, fail, load_scenario_arg, parse_resolution  # noqa: E402
+from evaluation.cli import (ArgumentParser, UsageError, check_collision_monitor, fail, load_scenario_arg,  # noqa: E402
+                            parse_resolution)
 from evaluation.runner import json_safe  # noqa: E402
 
 STEP_S = 0.5  # one decision step
@@ -180,6 +181,9 @@ def run_hardware_episode(args) -> dict:
         # Imagination in the hardware station's non-blocking mode (threaded: the job runs off the loop).
         nav_cfg = hardware_navigator_config(navigator_config_for_variant(
             args.variant, args.seed, world_model=args.world_model, latency=args.latency, wait=True))
+        if getattr(args, "collision_monitor", ""):  # the same place as in simulation: after the command mux
+            from evaluation.episode import collision_monitor_config_of
+            nav_cfg = dataclasses.replace(nav_cfg, collision_monitor=collision_monitor_config_of(args.collision_monitor))
         task = make_task(scenario.target, scenario.instruction)
         nav = AddNavigator(builder, task, nav_cfg, go2, None, name="nav", scenario=scenario)
         ConnectNavigator(builder, nav, rgbd=station.GetOutputPort("rgbd"), X_WB=station.GetOutputPort("X_WB"),
@@ -379,6 +383,9 @@ def main(argv=None) -> int:
     ap.add_argument("--record-data", default="", metavar="FILE", help="record frames, poses, commands (systems/robot/recording.py)")
     ap.add_argument("--work-dir", default="", help="emulator ground truth + log here (default: a temp dir)")
     ap.add_argument("--out", default="", metavar="RESULT.json")
+    ap.add_argument("--collision-monitor", default="", metavar="on|off|FILE.yaml",
+                    help="the collision monitor after the navigator's command (systems/control/collision_monitor.py; "
+                         "default off); before the station's SafetyFilter")
     ap.add_argument("--segmenter", default="none", choices=["none", "remote"],
                     help="none: the emulator's labels as they come; remote: the remote segmenter (issue 18)")
     ap.add_argument("--segmenter-url", default="", help="--segmenter remote: a running serve_segmenter.py "
@@ -389,6 +396,7 @@ def main(argv=None) -> int:
     try:  # before the emulator starts (evaluation/cli.py: one line, exit 2)
         load_scenario_arg(args.scenario)
         parse_resolution(args.resolution)
+        check_collision_monitor(args.collision_monitor)
         from evaluation.episode import parse_latency
         try:
             parse_latency(args.latency)

@@ -332,3 +332,30 @@ def test_a_turn_in_place_beside_a_wall_is_stopped_before_the_box_touches_it(stat
     assert c["stops"] >= 1 and c["slows"] == 0 and status.decision.action == STOP
     assert pose[0] > -1.0  # the drive along the wall (9.5 cm from it) was neither stopped nor slowed
     assert abs(pose[2]) < 0.2  # the turn was stopped at its start
+
+
+def test_the_episode_result_line_counts_the_interventions_and_off_adds_nothing():
+    from pathlib import Path
+
+    from evaluation.episode import EpisodeConfig, run_episode, summary_line
+    from scenes.scenario import load_scenario
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenes/builtin/cat_behind_sofa.yaml")
+    on = run_episode(sc, EpisodeConfig(max_steps=3, width=64, height=48, collision_monitor="on"))
+    assert on["outcome"] != "error", on.get("message")
+    cm = on["collision_monitor"]
+    assert cm["enabled"] and {"stops", "slows", "faults", "stop_ticks", "slow_ticks"} <= set(cm)
+    assert " cm=stops:" in summary_line(on)
+    off = run_episode(sc, EpisodeConfig(max_steps=3, width=64, height=48))
+    assert "collision_monitor" not in off and " cm=" not in summary_line(off)
+
+
+def test_navigator_diagram_exports_the_monitor_after_the_mux_when_enabled():
+    from diagrams.navigator import MakeNavigatorDiagram, NavigatorConfig, make_task
+
+    task = make_task("sofa", None)
+    on = MakeNavigatorDiagram(task, NavigatorConfig(collision_monitor=CollisionMonitorConfig(enabled=True)))
+    assert on.HasOutputPort("collision_monitor_status") and on.HasOutputPort("velocity_command")
+    assert on.GetSubsystemByName("nav_collision_monitor") is not None
+    off = MakeNavigatorDiagram(task, NavigatorConfig())
+    assert not off.HasOutputPort("collision_monitor_status")
