@@ -359,3 +359,29 @@ def test_navigator_diagram_exports_the_monitor_after_the_mux_when_enabled():
     assert on.GetSubsystemByName("nav_collision_monitor") is not None
     off = MakeNavigatorDiagram(task, NavigatorConfig())
     assert not off.HasOutputPort("collision_monitor_status")
+
+
+def test_the_unseen_space_guard_stops_a_sweep_into_floor_no_frame_has_shown():
+    # Facing a far wall: the frame shows the floor ahead (from ~0.9 m past the camera), the body
+    # stands on its own cells; beside the body nothing was seen. Off by default (only seen points).
+    cfg = dataclasses.replace(CFG, unseen_action="stop")
+    X0 = pose_matrix(0.0, 0.0, 0.0)
+    status = MonitorStatus()
+    for k, x in enumerate(np.linspace(-1.5, 0.0, 8)):  # driving in: the floor ahead was seen
+        t = 0.2 * k
+        status = monitor_update(status, command=(0.5, 0.0, 0.0), now=t, pose=(x, 0.0, 0.0),
+                                frame=wall_frame(t, pose_matrix(x, 0.0, 0.0), wall_x=4.0), params=GO2,
+                                X_BC=X_BC, config=cfg)
+    mem, pose = status.memory, (0.0, 0.0, 0.0)
+    assert len(mem.free_keys) > 100
+
+    def act(cmd, config=cfg):
+        return decide(np.zeros((0, 2)), cmd, footprint=FP, limits=GO2.limits, config=config, memory=mem,
+                      pose=pose).action
+
+    assert act((0.5, 0.0, 0.0)) == CLEAR  # ahead: the floor was seen on the way in
+    assert act((-0.3, 0.0, 0.0)) == CLEAR  # back where the body stood
+    assert act((0.0, 0.3, 0.0)) == STOP  # sideways into space no frame has shown
+    assert act((0.0, 0.3, 0.0), dataclasses.replace(cfg, unseen_action="slow")) == SLOW
+    assert act((0.0, 0.3, 0.0), CFG) == CLEAR  # the default ignores unseen space
+    assert X0 is not None

@@ -99,10 +99,19 @@ class CollisionMonitorConfig:
     frame_timeout_s: float = 0.35  # s, no new frame for this long: stale (the SafetyFilter stops at 0.5 s)
     fault_slow_factor: float = 0.4  # the twist is scaled by this while a fault lasts
     max_odometry_jump: float = 0.3  # m (and rad), a larger odometry change in one tick is a fault
+    # Unseen space (the camera's blind sectors: beside and behind the body, below the view when
+    # close): "none" = ignored (Nav2's behaviour: only seen points count); "slow" / "stop" = the
+    # action when the box swept over stop_horizon_s would enter floor cells that no frame has shown
+    # (and the body has not stood on) within memory_time_s.
+    unseen_action: str = "none"
+    free_resolution: float = 0.05  # m, cells of the seen-floor memory (odometry frame)
+    unseen_min_cells: int = 2  # the swept box enters at least this many unseen cells
 
     def __post_init__(self):
         if self.mode not in ("zones", "ttc"):
             raise ValueError(f"collision monitor mode {self.mode!r}: expected zones or ttc")
+        if self.unseen_action not in ("none", "slow", "stop"):
+            raise ValueError(f"collision monitor unseen_action {self.unseen_action!r}: expected none, slow or stop")
 
 
 def load_collision_monitor_config(path=None, *, data: str | None = None) -> CollisionMonitorConfig:
@@ -124,6 +133,10 @@ class PointMemory:
     X_WM: tuple = (0.0, 0.0, 0.0)  # planar (x, y, yaw) of M in W (the odometry frame)
     frame_time: float = -1.0  # timestamp of the newest frame taken in (< 0: none)
     dropout: bool = False  # that frame was a dropout
+    # Seen floor (unseen_action != "none"): sorted int64 keys of free_resolution cells in the
+    # odometry frame W where a frame showed floor or the body stood, and when.
+    free_keys: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, np.int64))
+    free_seen_at: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))
 
     def __deepcopy__(self, memo):
         return self
@@ -199,8 +212,10 @@ def _rays(K: np.ndarray, height: int, width: int, stride: int):
     return rows, cols, u, v
 
 
-def frame_points_M(frame: RgbdFrame, X_WM: tuple, body_height: float, config: CollisionMonitorConfig):
-    """(points (N, 2) of the frame in M, dropout fraction)."""
+def frame_points_M(frame: RgbdFrame, X_WM: tuple, body_height: float, config: CollisionMonitorConfig,
+                   floor_out: list | None = None):
+    """(points (N, 2) of the frame in M, dropout fraction); appends the seen floor's world xy to
+    ``floor_out`` if given."""
     depth = np.asarray(frame.depth)
     if depth.ndim != 2 or depth.size == 0:
         return np.zeros((0, 2)), 1.0
@@ -223,6 +238,9 @@ def frame_points_M(frame: RgbdFrame, X_WM: tuple, body_height: float, config: Co
     zv = np.where(valid, z, 0.0)
     pz = t[2] + dz * zv
     keep = valid & (pz >= config.floor_clearance) & (pz <= body_height + config.height_margin)
+    if floor_out is not None:  # seen floor, world xy (the unseen-space guard)
+        fl = valid & (pz < config.floor_clearance)
+        floor_out.append(np.column_stack([t[0] + dx[fl] * zv[fl], t[1] + dy[fl] * zv[fl]]))
     if not keep.any():
         return np.zeros((0, 2)), dropout
     pxW = t[0] + dx[keep] * zv[keep]
@@ -235,13 +253,16 @@ def frame_points_M(frame: RgbdFrame, X_WM: tuple, body_height: float, config: Co
 
 
 def update_memory(memory: PointMemory, frame: RgbdFrame, X_WM: tuple, *, body_height: float,
-                  config: CollisionMonitorConfig) -> PointMemory:
+                  config: CollisionMonitorConfig, footprint: Footprint | None = None) -> PointMemory:
     """The memory after a new frame: the old points re-expressed in the frame's base frame M
     (``X_WM``: the odometry at the frame; the odometry between the two frames moves them), the
     frame's points added, points older than memory_time_s or farther than memory_radius dropped,
-    one point per memory_resolution cell (the newest)."""
+    one point per memory_resolution cell (the newest). With the unseen-space guard on, also the
+    frame's seen floor and the body's cells go into the seen-floor memory."""
+    footprint = footprint or Footprint()
     now = float(frame.timestamp)
-    new_P, dropout = frame_points_M(frame, X_WM, body_height, config)
+    floor = [] if config.unseen_action != "none" else None
+    new_P, dropout = frame_points_M(frame, X_WM, body_height, config, floor)
     old_P = memory.points_M
     old_t = memory.seen_at
     if len(old_P) and all(math.isfinite(v) for v in memory.X_WM):
@@ -257,8 +278,73 @@ def update_memory(memory: PointMemory, frame: RgbdFrame, X_WM: tuple, *, body_he
         key = cells[:, 0] * 1_000_003 + cells[:, 1]
         _, first = np.unique(key, return_index=True)  # the first occurrence: the newest (new points lead)
         P, T = P[first], T[first]
+    free_keys, free_t = memory.free_keys, memory.free_seen_at
+    if floor is not None:
+        body = box_cells_world(X_WM, footprint, config.free_resolution)  # the body stands on it
+        keys = cell_keys(np.concatenate(floor + [body]), config.free_resolution)
+        keep = now - free_t <= config.memory_time_s
+        keys = np.concatenate([keys, free_keys[keep]])
+        times = np.concatenate([np.full(len(keys) - int(keep.sum()), now), free_t[keep]])
+        free_keys, first = np.unique(keys, return_index=True)  # sorted; the newest time per cell
+        free_t = times[first]
     return PointMemory(points_M=P, seen_at=T, X_WM=tuple(float(v) for v in X_WM), frame_time=now,
-                       dropout=dropout > config.dropout_fraction)
+                       dropout=dropout > config.dropout_fraction, free_keys=free_keys, free_seen_at=free_t)
+
+
+def cell_keys(xy: np.ndarray, resolution: float) -> np.ndarray:
+    """int64 keys of the resolution cells holding world points xy (N, 2)."""
+    ij = np.floor(np.asarray(xy, float) / resolution).astype(np.int64) + (1 << 20)
+    return ij[:, 0] * (1 << 21) + ij[:, 1]
+
+
+def box_grid(footprint: Footprint, spacing: float) -> np.ndarray:
+    """(M, 2) points covering the box (body frame), at most ``spacing`` apart, edges included."""
+    nx = max(int(math.ceil(footprint.length / spacing)), 1) + 1
+    ny = max(int(math.ceil(footprint.width / spacing)), 1) + 1
+    gx, gy = np.meshgrid(np.linspace(-footprint.length / 2, footprint.length / 2, nx),
+                         np.linspace(-footprint.width / 2, footprint.width / 2, ny))
+    return np.column_stack([gx.ravel(), gy.ravel()])
+
+
+def box_cells_world(X_WB: tuple, footprint: Footprint, resolution: float) -> np.ndarray:
+    """World xy of points covering the box at planar pose X_WB (for the seen-floor memory)."""
+    G = box_grid(footprint, 0.5 * resolution)
+    x, y, a = X_WB
+    c, s = math.cos(a), math.sin(a)
+    return np.column_stack([x + c * G[:, 0] - s * G[:, 1], y + s * G[:, 0] + c * G[:, 1]])
+
+
+def first_unseen_time(memory: PointMemory, pose: tuple, twist, footprint: Footprint, horizon: float,
+                      config: CollisionMonitorConfig) -> float:
+    """First time (s, at the full twist; inf = none within ``horizon``) at which the swept box
+    covers at least unseen_min_cells cells of floor no frame has shown and the body has not stood
+    on (outside the box now)."""
+    twist = np.asarray(twist, float)
+    R = footprint.circumscribed_radius
+    speed = math.hypot(twist[0], twist[1]) + R * abs(twist[2])
+    if speed <= 1e-9 or horizon <= 0 or not all(math.isfinite(v) for v in pose):
+        return math.inf
+    n = min(max(int(math.ceil(speed * horizon / config.sample_spacing)), 1), config.max_samples)
+    times = np.linspace(0.0, horizon, n + 1)[1:]
+    poses = rollout_poses((0.0, 0.0, 0.0), twist, times)  # in the current base frame
+    G = box_grid(footprint, config.free_resolution)
+    c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+    qx = poses[:, 0:1] + c * G[None, :, 0] - s * G[None, :, 1]  # (K, M) body-frame points
+    qy = poses[:, 1:2] + s * G[None, :, 0] + c * G[None, :, 1]
+    outside = (np.abs(qx) > footprint.length / 2 + 1e-9) | (np.abs(qy) > footprint.width / 2 + 1e-9)
+    x, y, a = pose
+    ca, sa = math.cos(a), math.sin(a)
+    keys = cell_keys(np.column_stack([(x + ca * qx - sa * qy).ravel(), (y + sa * qx + ca * qy).ravel()]),
+                     config.free_resolution).reshape(qx.shape)
+    known = memory.free_keys
+    if len(known):
+        idx = np.minimum(np.searchsorted(known, keys), len(known) - 1)
+        seen = known[idx] == keys
+    else:
+        seen = np.zeros(keys.shape, bool)
+    unseen = outside & ~seen
+    hit = np.flatnonzero(unseen.sum(axis=1) >= config.unseen_min_cells)
+    return float(times[hit[0]]) if len(hit) else math.inf
 
 
 def box_distance(points: np.ndarray, poses: np.ndarray, half_length: float, half_width: float) -> np.ndarray:
@@ -301,8 +387,10 @@ def first_contact_times(points_B: np.ndarray, twist, footprint: Footprint, margi
 
 
 def decide(points_B: np.ndarray, command, *, footprint: Footprint, limits: Go2Limits,
-           config: CollisionMonitorConfig, fault: str = "") -> Decision:
-    """The monitor's decision for a command given the points in the current base frame."""
+           config: CollisionMonitorConfig, fault: str = "", memory: PointMemory | None = None,
+           pose: tuple | None = None) -> Decision:
+    """The monitor's decision for a command given the points in the current base frame (and, for
+    the unseen-space guard, the memory and the odometry pose)."""
     v = np.asarray(command, float).reshape(-1)
     if v.shape != (3,) or not np.all(np.isfinite(v)):
         v = np.zeros(3)
@@ -324,6 +412,12 @@ def decide(points_B: np.ndarray, command, *, footprint: Footprint, limits: Go2Li
                 scale, action, reason = 0.0, STOP, "ttc"
             elif s < 1.0:
                 scale, action, reason = s, SLOW, "ttc"
+        if config.unseen_action != "none" and action != STOP and memory is not None and pose is not None:
+            if first_unseen_time(memory, pose, v, footprint, config.stop_horizon_s, config) <= config.stop_horizon_s:
+                if config.unseen_action == "stop":
+                    scale, action, reason = 0.0, STOP, "unseen"
+                elif config.slow_factor < scale:
+                    scale, action, reason = config.slow_factor, SLOW, "unseen"
         if fault and action != STOP and config.fault_slow_factor < scale:
             scale, reason = config.fault_slow_factor, fault
             action = SLOW if action == CLEAR else action
@@ -361,7 +455,8 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
         except Exception:  # noqa: BLE001
             X_WM = (math.nan,) * 3
         if all(math.isfinite(x) for x in X_WM):
-            memory = update_memory(memory, frame, X_WM, body_height=params.body_height, config=config)
+            memory = update_memory(memory, frame, X_WM, body_height=params.body_height, config=config,
+                                   footprint=params.footprint)
         else:
             memory = dataclasses.replace(memory, frame_time=float(frame.timestamp), dropout=True)
     if not fault:
@@ -371,13 +466,14 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
         elif memory.dropout:
             fault = DROPOUT
     points = current_points(memory, pose) if pose_ok else np.zeros((0, 2))
-    decision = decide(points, command, footprint=params.footprint, limits=params.limits, config=config, fault=fault)
+    decision = decide(points, command, footprint=params.footprint, limits=params.limits, config=config, fault=fault,
+                      memory=memory, pose=pose if pose_ok else None)
     faults = dict(status.faults)
     if fault and fault != status.fault:
         faults[fault] = faults.get(fault, 0) + 1
     prev = status.decision.action
-    collision_slow = decision.action == SLOW and decision.reason in ("slow_zone", "ttc")
-    prev_collision_slow = prev == SLOW and status.decision.reason in ("slow_zone", "ttc")
+    collision_slow = decision.action == SLOW and decision.reason in ("slow_zone", "ttc", "unseen")
+    prev_collision_slow = prev == SLOW and status.decision.reason in ("slow_zone", "ttc", "unseen")
     c = np.asarray(command, float).reshape(-1)
     return MonitorStatus(
         memory=memory, pose=tuple(pose), checked=tuple(float(x) for x in c) if c.shape == (3,) else (math.nan,) * 3,
@@ -446,8 +542,9 @@ class CollisionMonitor(LeafSystem):
             output.SetFromVector(np.asarray(status.decision.command))
             return
         points = current_points(status.memory, status.pose)
+        pose = status.pose if all(math.isfinite(x) for x in status.pose) else None
         d = decide(points, command, footprint=self._params.footprint, limits=self._params.limits,
-                   config=self._config, fault=status.fault)
+                   config=self._config, fault=status.fault, memory=status.memory, pose=pose)
         output.SetFromVector(np.asarray(d.command))
 
     def _calc_status(self, context: Context, output: AbstractValue) -> None:
@@ -519,6 +616,15 @@ def bench_collision_monitor(repeat: int = 50) -> list[dict]:
     tick_drive = timed(lambda: monitor_update(status, command=(0.5, 0.0, 0.2), now=last_f.timestamp + 0.02,
                                               pose=last_pose, frame=last_f, params=params, X_BC=cam.X_BC(),
                                               config=config))
+    config_u = dataclasses.replace(config, unseen_action="stop")
+    status_u = MonitorStatus()
+    for f, pose in frames:
+        status_u = monitor_update(status_u, command=(0.0, 0.0, 0.5), now=f.timestamp, pose=pose, frame=f,
+                                  params=params, X_BC=cam.X_BC(), config=config_u)
+    ingest_u = timed(lambda: monitor_update(status_u, command=(0.3, 0.0, 0.0), now=nxt.timestamp, pose=last_pose,
+                                            frame=nxt, params=params, X_BC=cam.X_BC(), config=config_u))
+    tick_u = timed(lambda: monitor_update(status_u, command=(0.5, 0.0, 0.2), now=last_f.timestamp + 0.02,
+                                          pose=last_pose, frame=last_f, params=params, X_BC=cam.X_BC(), config=config_u))
     ticks = 1.0 / (5.0 * config.period)  # monitor ticks per camera frame (frames at 5 Hz)
     per_period = ingest[0] + (ticks - 1) * tick_drive[0]
     return [dict(name="collision monitor: frame (320x240 back-projection, memory merge, decision)",
@@ -527,4 +633,7 @@ def bench_collision_monitor(repeat: int = 50) -> list[dict]:
                  p90_s=tick_turn[1]),
             dict(name="collision monitor: tick, drive + turn", median_s=tick_drive[0], p90_s=tick_drive[1]),
             dict(name=f"collision monitor: one frame period (frame + {ticks - 1:.0f} ticks)", median_s=per_period,
-                 p90_s=per_period, notes="sum of medians; the planner's 20 Hz command changes add one decision each")]
+                 p90_s=per_period, notes="sum of medians; the planner's 20 Hz command changes add one decision each"),
+            dict(name="collision monitor, unseen guard on: frame", median_s=ingest_u[0], p90_s=ingest_u[1],
+                 target_s=0.002, notes=f"seen floor {len(status_u.memory.free_keys)} cells"),
+            dict(name="collision monitor, unseen guard on: tick, drive + turn", median_s=tick_u[0], p90_s=tick_u[1])]
