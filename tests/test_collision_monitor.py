@@ -314,6 +314,7 @@ def test_an_obstacle_no_map_has_seen_stops_the_moving_robot_before_contact(stati
     assert 0.0 < gap < 0.25  # stopped short of it (slowed first, then stopped)
     c = status.counts()
     assert c["stops"] >= 1 and c["slows"] >= 1 and status.decision.action == STOP
+    assert c["reasons"].get("stop_zone", 0) >= 1 and c["reasons"].get("slow_zone", 0) >= 1
 
 
 def test_a_turn_in_place_beside_a_wall_is_stopped_before_the_box_touches_it(station_scenario):

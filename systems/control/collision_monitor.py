@@ -33,6 +33,13 @@ raw sensor points and stops or slows the command. Here:
   range), ``stale_frame`` (no new frame for ``frame_timeout_s``, no frame at all, or a frame with no
   depth) and ``odometry`` (non-finite X_WB, or a jump between ticks; the memory is then cleared).
 
+- **Unseen space** (``unseen_action``, default ``none``): the camera (69 x 54 deg, 0.45 m high, at the
+  head) never sees beside or behind the body, nor low things within ~0.5 m of it; with ``slow`` /
+  ``stop`` a sweep over ``stop_horizon_s`` into floor cells no frame has shown (nor the body stood
+  on) within ``memory_time_s`` slows / stops the robot. ``stop`` deadlocks the navigator (every turn
+  sweeps unseen lobes beside the body; BUILD_NOTES "Collision monitor"), so it is an option to study,
+  not a default.
+
 **Relation to the SafetyFilter (systems/control/safety.py): both, in a fixed order**:
 CommandMux -> CollisionMonitor -> SafetyFilter -> robot. The monitor judges geometry (the command's
 sweep against what the camera saw); the SafetyFilter stays the very last stage: the go2.yaml clamp
@@ -163,6 +170,7 @@ class MonitorStatus:
     stops: int = 0  # onsets of a stop
     slows: int = 0  # onsets of a slow-down (collision zones or ttc; a fault's slow-down is a fault)
     faults: dict = dataclasses.field(default_factory=dict)  # kind -> onsets
+    reasons: dict = dataclasses.field(default_factory=dict)  # intervention onsets by reason (stop_zone, slow_zone, ttc, unseen, fault kinds)
     stop_ticks: int = 0
     slow_ticks: int = 0
     ticks: int = 0
@@ -174,6 +182,7 @@ class MonitorStatus:
         """The episode result's ``collision_monitor`` entry."""
         return {"stops": int(self.stops), "slows": int(self.slows), "faults": int(sum(self.faults.values())),
                 "fault_kinds": {k: int(v) for k, v in self.faults.items() if v},
+                "reasons": {k: int(v) for k, v in self.reasons.items() if v},
                 "stop_ticks": int(self.stop_ticks), "slow_ticks": int(self.slow_ticks)}
 
 
@@ -474,13 +483,16 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
     prev = status.decision.action
     collision_slow = decision.action == SLOW and decision.reason in ("slow_zone", "ttc", "unseen")
     prev_collision_slow = prev == SLOW and status.decision.reason in ("slow_zone", "ttc", "unseen")
+    reasons = dict(status.reasons)
+    if decision.action != CLEAR and (decision.action, decision.reason) != (prev, status.decision.reason):
+        reasons[decision.reason] = reasons.get(decision.reason, 0) + 1
     c = np.asarray(command, float).reshape(-1)
     return MonitorStatus(
         memory=memory, pose=tuple(pose), checked=tuple(float(x) for x in c) if c.shape == (3,) else (math.nan,) * 3,
         decision=decision, fault=fault,
         stops=status.stops + int(decision.action == STOP and prev != STOP),
         slows=status.slows + int(collision_slow and not prev_collision_slow),
-        faults=faults, stop_ticks=status.stop_ticks + int(decision.action == STOP),
+        faults=faults, reasons=reasons, stop_ticks=status.stop_ticks + int(decision.action == STOP),
         slow_ticks=status.slow_ticks + int(decision.action == SLOW), ticks=status.ticks + 1)
 
 
