@@ -70,6 +70,13 @@ CASES = [
     ("build_language_prior.py", ["--check", "--out", f"{T}/nope.json"], "nope.json"),
     ("bench.py", ["--only", "no_such_bench", "--json", f"{T}/b.json"], "'no_such_bench'"),
     ("bench_sim.py", ["x"], "'x'"),
+    # the collision monitor's option (issue 17 item 1)
+    ("simulate.py", ["--scenario", SOFA, "--collision-monitor", "maybe"], "'maybe'"),
+    ("simulate.py", ["--scenario", SOFA, "--collision-monitor", f"{T}/nope.yaml"], "nope.yaml"),
+    ("evaluate.py", ["--suite", "occlusion", "--collision-monitor", "maybe", "--out", f"{T}/o"], "'maybe'"),
+    ("run_hardware_episode.py", ["--collision-monitor", "maybe", "--out", f"{T}/r.json"], "'maybe'"),
+    ("calibrate_navigator.py", ["--seeds", "5000", "--configs", '{"a": {"cm.bogus": 1}}', "--out", f"{T}/o.jsonl"],
+     "bogus"),
 ]
 
 
