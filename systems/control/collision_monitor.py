@@ -113,6 +113,7 @@ class CollisionMonitorConfig:
     unseen_action: str = "none"
     free_resolution: float = 0.05  # m, cells of the seen-floor memory (odometry frame)
     unseen_min_cells: int = 2  # the swept box enters at least this many unseen cells
+    unseen_slow_factor: float = 0.4  # unseen_action "slow": the twist is scaled by this
 
     def __post_init__(self):
         if self.mode not in ("zones", "ttc"):
@@ -425,8 +426,8 @@ def decide(points_B: np.ndarray, command, *, footprint: Footprint, limits: Go2Li
             if first_unseen_time(memory, pose, v, footprint, config.stop_horizon_s, config) <= config.stop_horizon_s:
                 if config.unseen_action == "stop":
                     scale, action, reason = 0.0, STOP, "unseen"
-                elif config.slow_factor < scale:
-                    scale, action, reason = config.slow_factor, SLOW, "unseen"
+                elif config.unseen_slow_factor < scale:
+                    scale, action, reason = config.unseen_slow_factor, SLOW, "unseen"
         if fault and action != STOP and config.fault_slow_factor < scale:
             scale, reason = config.fault_slow_factor, fault
             action = SLOW if action == CLEAR else action

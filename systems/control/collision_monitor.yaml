@@ -26,3 +26,7 @@ dropout_fraction: 0.3
 frame_timeout_s: 0.35    # s
 fault_slow_factor: 0.4
 max_odometry_jump: 0.3   # m and rad per tick
+unseen_action: none      # none | slow | stop: a sweep into floor no frame has shown (BUILD_NOTES)
+free_resolution: 0.05    # m
+unseen_min_cells: 2
+unseen_slow_factor: 0.4
