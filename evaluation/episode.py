@@ -164,7 +164,8 @@ def collision_monitor_config_of(spec: str) -> CollisionMonitorConfig:
         return CollisionMonitorConfig(enabled=False)
     path = Path(text)
     if not path.is_file():
-        raise ValueError(f"collision monitor {spec!r}: expected on, off or a YAML file of CollisionMonitorConfig fields")
+        raise ValueError(f"collision monitor {spec!r}: expected on, off or a YAML file of "
+                         "CollisionMonitorConfig fields")
     raw = yaml.safe_load(path.read_text()) or {}
     if not isinstance(raw, dict):
         raise ValueError(f"collision monitor file {spec}: expected a mapping of CollisionMonitorConfig fields")

@@ -10,13 +10,12 @@ import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
 
 from models.go2.params import load_go2_params
 from systems.control.collision_monitor import (CLEAR, DROPOUT, ODOMETRY, SLOW, STALE_FRAME, STOP, CollisionMonitor,
                                                CollisionMonitorConfig, MonitorStatus, PointMemory, box_distance,
                                                current_points, decide, frame_points_M,
-                                               load_collision_monitor_config, monitor_update, update_memory)
+                                               load_collision_monitor_config, monitor_update, planar)
 from systems.types import RgbdFrame
 
 GO2 = load_go2_params()
@@ -108,7 +107,6 @@ def test_zones_and_time_to_collision():
 def test_back_projection_keeps_the_wall_not_the_floor():
     X_WB = pose_matrix(1.0, 2.0, 0.3)
     f = wall_frame(0.0, X_WB, wall_x=2.5)
-    from systems.control.collision_monitor import planar
     P, dropout = frame_points_M(f, planar(X_WB), GO2.body_height, CFG)
     assert len(P) > 20 and dropout == 0.0
     # Points in the base frame M lie on the plane x_W = 2.5 (no floor points, none above the body).
@@ -201,7 +199,8 @@ def test_depth_dropouts_slow_the_robot_and_count_a_fault():
 def test_yaml_config_is_typed_and_the_shipped_file_is_the_defaults_enabled():
     from pathlib import Path
 
-    shipped = load_collision_monitor_config(Path(__file__).resolve().parent.parent / "systems/control/collision_monitor.yaml")
+    root = Path(__file__).resolve().parent.parent
+    shipped = load_collision_monitor_config(root / "systems/control/collision_monitor.yaml")
     assert shipped == dataclasses.replace(CollisionMonitorConfig(), enabled=True)
     assert load_collision_monitor_config(data="mode: ttc\nttc_s: 1.5\n").ttc_s == 1.5
     with pytest.raises(Exception, match="stop_margn"):
@@ -366,7 +365,6 @@ def test_the_unseen_space_guard_stops_a_sweep_into_floor_no_frame_has_shown():
     # Facing a far wall: the frame shows the floor ahead (from ~0.9 m past the camera), the body
     # stands on its own cells; beside the body nothing was seen. Off by default (only seen points).
     cfg = dataclasses.replace(CFG, unseen_action="stop")
-    X0 = pose_matrix(0.0, 0.0, 0.0)
     status = MonitorStatus()
     for k, x in enumerate(np.linspace(-1.5, 0.0, 8)):  # driving in: the floor ahead was seen
         t = 0.2 * k
@@ -385,4 +383,3 @@ def test_the_unseen_space_guard_stops_a_sweep_into_floor_no_frame_has_shown():
     assert act((0.0, 0.3, 0.0)) == STOP  # sideways into space no frame has shown
     assert act((0.0, 0.3, 0.0), dataclasses.replace(cfg, unseen_action="slow")) == SLOW
     assert act((0.0, 0.3, 0.0), CFG) == CLEAR  # the default ignores unseen space
-    assert X0 is not None

@@ -171,7 +171,8 @@ class MonitorStatus:
     stops: int = 0  # onsets of a stop
     slows: int = 0  # onsets of a slow-down (collision zones or ttc; a fault's slow-down is a fault)
     faults: dict = dataclasses.field(default_factory=dict)  # kind -> onsets
-    reasons: dict = dataclasses.field(default_factory=dict)  # intervention onsets by reason (stop_zone, slow_zone, ttc, unseen, fault kinds)
+    # intervention onsets by reason: stop_zone, slow_zone, ttc, unseen, a fault kind
+    reasons: dict = dataclasses.field(default_factory=dict)
     stop_ticks: int = 0
     slow_ticks: int = 0
     ticks: int = 0
@@ -277,7 +278,8 @@ def update_memory(memory: PointMemory, frame: RgbdFrame, X_WM: tuple, *, body_he
     old_t = memory.seen_at
     if len(old_P) and all(math.isfinite(v) for v in memory.X_WM):
         old_P = relative_points(old_P, memory.X_WM, X_WM)
-        keep = (now - old_t <= config.memory_time_s) & (np.einsum("ij,ij->i", old_P, old_P) <= config.memory_radius ** 2)
+        keep = now - old_t <= config.memory_time_s
+        keep &= np.einsum("ij,ij->i", old_P, old_P) <= config.memory_radius ** 2
         old_P, old_t = old_P[keep], old_t[keep]
     else:
         old_P, old_t = np.zeros((0, 2)), np.zeros(0)
@@ -637,7 +639,8 @@ def bench_collision_monitor(repeat: int = 50) -> list[dict]:
     ingest_u = timed(lambda: monitor_update(status_u, command=(0.3, 0.0, 0.0), now=nxt.timestamp, pose=last_pose,
                                             frame=nxt, params=params, X_BC=cam.X_BC(), config=config_u))
     tick_u = timed(lambda: monitor_update(status_u, command=(0.5, 0.0, 0.2), now=last_f.timestamp + 0.02,
-                                          pose=last_pose, frame=last_f, params=params, X_BC=cam.X_BC(), config=config_u))
+                                          pose=last_pose, frame=last_f, params=params, X_BC=cam.X_BC(),
+                                          config=config_u))
     ticks = 1.0 / (5.0 * config.period)  # monitor ticks per camera frame (frames at 5 Hz)
     per_period = ingest[0] + (ticks - 1) * tick_drive[0]
     return [dict(name="collision monitor: frame (320x240 back-projection, memory merge, decision)",
