@@ -415,7 +415,7 @@ def decide(points_B: np.ndarray, command, *, footprint: Footprint, limits: Go2Li
             ttc = t_stop
             if t_stop <= config.stop_horizon_s:
                 scale, action, reason = 0.0, STOP, "stop_zone"
-            elif t_slow <= config.slow_horizon_s:
+            elif t_slow <= config.slow_horizon_s and config.slow_factor < 1.0:  # slow_factor 1: no slow zone
                 scale, action, reason = config.slow_factor, SLOW, "slow_zone"
         else:
             (ttc,) = first_contact_times(points_B, v, footprint, (config.stop_margin,), config.ttc_s, config)
