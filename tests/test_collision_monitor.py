@@ -383,3 +383,38 @@ def test_the_unseen_space_guard_stops_a_sweep_into_floor_no_frame_has_shown():
     assert act((0.0, 0.3, 0.0)) == STOP  # sideways into space no frame has shown
     assert act((0.0, 0.3, 0.0), dataclasses.replace(cfg, unseen_action="slow")) == SLOW
     assert act((0.0, 0.3, 0.0), CFG) == CLEAR  # the default ignores unseen space
+
+
+def test_on_the_hardware_station_the_monitor_sits_after_the_mux_before_the_station():
+    """Same place as in simulation (ConnectNavigator with safety=False: the station's own
+    SafetyFilter follows it); no robot: a fake SDK link and no camera."""
+    import sys
+    from pathlib import Path
+
+    from diagrams.hardware_station import HardwareStationConfig, MakeHardwareStation
+    from diagrams.navigator import AddNavigator, ConnectNavigator, NavigatorConfig, make_task
+    from scenes.scenario import load_scenario
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from test_hardware_station import NoCamera, _link
+
+    sc = load_scenario(Path(__file__).resolve().parent.parent / "scenes/builtin/cat_behind_sofa.yaml")
+    link, _, _ = _link([0.0])
+    try:
+        builder = DiagramBuilder()
+        station = builder.AddNamedSystem("station", MakeHardwareStation(sc, HardwareStationConfig(), link=link,
+                                                                        camera=NoCamera()))
+        nav = AddNavigator(builder, make_task(sc.target, sc.instruction),
+                           NavigatorConfig(collision_monitor=CollisionMonitorConfig(enabled=True)), GO2, name="nav")
+        ConnectNavigator(builder, nav, rgbd=station.GetOutputPort("rgbd"), X_WB=station.GetOutputPort("X_WB"),
+                         base_velocity=station.GetOutputPort("base_velocity"),
+                         velocity_command=station.GetInputPort("velocity_command"), safety=False)
+        diagram = builder.Build()
+        monitor = nav["collision_monitor"]
+        sources = {(dst.get_name(), int(i)): src.get_name() for (dst, i), (src, _) in diagram.connection_map().items()}
+        assert sources[("station", int(station.GetInputPort("velocity_command").get_index()))] == monitor.get_name()
+        assert sources[(monitor.get_name(), int(monitor.GetInputPort("velocity_command_in").get_index()))] == \
+            "nav_command_mux"
+        assert "safety" not in nav  # the station's own SafetyFilter is the last stage
+    finally:
+        link.close()
