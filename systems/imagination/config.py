@@ -19,6 +19,7 @@ class ImaginationConfig:
     min_overlap_pixels: int = 20  # |Ω| below this (at align_width): the future is rejected
     scale_min: float = 1e-2  # s below this is not sane: rejected
     scale_max: float = 1e2  # s above this is not sane: rejected
+    metric_scale_tolerance: float = 0.15  # a metric backend (ImaginedScene.is_metric): the measured s deviates when |log s| > log(1 + this); counted, never applied
     full_overlap: float = 0.5  # overlap at which the alignment confidence saturates: c_align = min(1, overlap / full_overlap) · inlier fraction
     max_gaussians: int = 300_000  # per future; larger outputs are subsampled (deterministically, from the seed)
     # ---- semantic transfer (App. C) ----

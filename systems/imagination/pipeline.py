@@ -55,6 +55,7 @@ from systems.gaussians import SOURCE_IMG, Gaussians, gaussians_problems, select_
 from systems.imagination.alignment import align_scale, alignment_view, to_world
 from systems.imagination.config import ImaginationConfig, check_config
 from systems.imagination.fusion import fuse
+from systems.imagination.observed_map import build_observed_map
 from systems.imagination.transfer import LabelledView, transfer_labels, virtual_views
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, X_WhatC_from_world
 from systems.types import RgbdFrame
@@ -79,6 +80,10 @@ class FutureRecord:
     labels: dict = dataclasses.field(default_factory=dict)  # category name -> count after semantic transfer
     num_transferred: int = 0  # primitives whose label came from a depth-consistent vote
     num_views: int = 0  # labelled views used for the transfer
+    is_metric: bool = False  # the backend's scene is metric: the scale was checked, not applied (base.py)
+    scale_applied: float = math.nan  # the scale used for the transform to W (s^(v), or 1 for a metric scene)
+    scale_deviates: bool = False  # metric scene whose measured s is outside metric_scale_tolerance
+    num_own_labels_kept: int = 0  # primitives that kept the backend's own label (no view voted; own_labels scenes)
     wall_time_s: float = 0.0  # backend + alignment + transfer
     backend_time_s: float = 0.0  # the backend's own wall time (ImaginedScene.wall_time_s)
     backend_info: dict = dataclasses.field(default_factory=dict)  # ImaginedScene.info without bulky arrays
@@ -173,12 +178,15 @@ def _frame_problems(frame) -> list:
 
 def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Gaussians | None,
                     config: ImaginationConfig | None = None, seed: int = 0, *,
-                    text_prompt: str = "") -> ImaginationResult:
+                    text_prompt: str = "", occupancy=None) -> ImaginationResult:
     """Imagines, aligns, labels and fuses one future per trajectory (module doc).
 
     trajectories: CameraTrajectory list (poses X_WC in W); invalid ones are recorded as rejected.
     world_model: any object with ``imagine(ImaginationRequest) -> ImaginedScene`` and
-    ``is_oracle``.  g_obs: the observed Gaussians (W); None = none.  Never raises because of the
+    ``is_oracle``.  g_obs: the observed Gaussians (W); None = none.  occupancy: the navigator's
+    OccupancyMap (None = none); with it, a backend that declares an ``observed_map_spec`` gets
+    the request's ``observed_map`` (built once per call from occupancy + g_obs, base.py); other
+    backends never see it.  Never raises because of the
     backend, the frame or the trajectories: each future is accepted or rejected with a reason.
     Raises ValueError only for an invalid ``config``.
     """
@@ -220,6 +228,14 @@ def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Ga
     align_view = None
     cur_view = [LabelledView(K=K, X_WC=X_WC, depth=depth, labels=labels, weight=config.current_view_weight)] \
         if labels is not None else []
+    obs_map = None
+    map_spec = getattr(world_model, "observed_map_spec", None)
+    if map_spec is not None and occupancy is not None:
+        try:
+            obs_map = build_observed_map(occupancy, g_obs, X_WC, map_spec)
+        except Exception as e:  # noqa: BLE001 - a malformed map: the backend gets none (it may reject)
+            obs_map = None
+            res.reason = f"observed map not built: {type(e).__name__}: {e}"
 
     for i, tr in enumerate(trajectories):
         t0 = time.perf_counter()
@@ -242,7 +258,7 @@ def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Ga
             continue
         req = ImaginationRequest(rgb=rgb, depth=depth, labels=labels, K=K, X_WC=X_WC, kind=rec.kind,
                                  X_WhatC=X_WhatC_from_world(X_WC, poses), traj_id=i, seed=_child_seed(seed, i),
-                                 text_prompt=text_prompt)
+                                 text_prompt=text_prompt, observed_map=obs_map)
         tb = time.perf_counter()
         try:
             scene = world_model.imagine(req)
@@ -261,6 +277,8 @@ def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Ga
             res.is_oracle |= rec.is_oracle
             rec.backend_time_s = float(scene.wall_time_s)
             rec.backend_info = _small_info(scene.info)
+            rec.is_metric = bool(getattr(scene, "is_metric", False))
+            own_labels = bool(getattr(scene, "own_labels", False))
         except (TypeError, ValueError) as e:
             rec.reason = f"malformed ImaginedScene: {e}"
             continue
@@ -284,25 +302,37 @@ def imagine_futures(frame: RgbdFrame, trajectories: list, world_model, g_obs: Ga
         est = align_scale(g, depth, K, config, view=align_view)
         rec.scale, rec.overlap, rec.inlier_fraction = est.scale, est.overlap, est.inlier_fraction
         rec.alignment_confidence = est.confidence
-        if not est.ok:
+        if rec.is_metric:
+            # A metric backend: the scale is checked, never applied (base.py); a failed estimate
+            # (no overlap) leaves it unchecked instead of rejecting the future.
+            c_align, scale = 1.0, 1.0
+            rec.scale_deviates = bool(est.ok and abs(math.log(est.scale)) > math.log1p(config.metric_scale_tolerance))
+            rec.backend_info["scale_check"] = "deviates" if rec.scale_deviates else ("ok" if est.ok else
+                                                                                      "unchecked: " + est.reason)
+        elif not est.ok:
             timings["align"] += time.perf_counter() - ta
             rec.reason = "alignment rejected: " + est.reason
             rec.wall_time_s = time.perf_counter() - t0
             continue
-        gw = to_world(g, est.scale, X_WC)
+        else:
+            c_align, scale = est.confidence, est.scale
+        rec.scale_applied = scale
+        gw = to_world(g, scale, X_WC)
         timings["align"] += time.perf_counter() - ta
         if not (np.all(np.isfinite(gw.means)) and np.all(np.isfinite(gw.radii))):
             rec.reason = "non-finite Gaussians after alignment"
             continue
         tt = time.perf_counter()
-        vviews, n_bad = virtual_views(scene.info, est.scale, X_WC, config)
+        vviews, n_bad = virtual_views(scene.info, scale, X_WC, config)
         views = cur_view + vviews
         if n_bad:
             rec.backend_info["bad_views"] = n_bad
         new_labels, voted = transfer_labels(gw.means, gw.labels, views, tau_d=config.tau_d,
                                             vote_unknown=config.vote_unknown)
         gw.labels = new_labels
-        gw.confidences = np.clip(gw.confidences * np.float32(est.confidence), 0, 1).astype(np.float32)
+        if own_labels:
+            rec.num_own_labels_kept = int((~voted).sum())
+        gw.confidences = np.clip(gw.confidences * np.float32(c_align), 0, 1).astype(np.float32)
         timings["transfer"] += time.perf_counter() - tt
         rec.num_transferred, rec.num_views = int(voted.sum()), len(views)
         rec.num_gaussians = len(gw)

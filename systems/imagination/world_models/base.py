@@ -11,6 +11,31 @@ Frames: Ŵ is the current camera frame C_t in Drake's axes (x right, y down, z f
 ``X_ŴC_k = X_WC_t⁻¹ · X_WC_k`` and Ŵ's origin is the current camera centre. (FlashWorld's
 OpenGL axes are converted only at the remote-service boundary.)
 
+Protocol growth (issue 16, made explicitly; every new field is optional, so the older backends
+and their outcomes are unchanged):
+
+- ``ImaginationRequest.observed_map``: an :class:`ObservedMap`, the navigator's OWN top-down map
+  around the robot (occupancy / free / unknown from its OccupancyMap, voted categories and
+  heights from its observed Gaussians G_obs), in an egocentric gravity-aligned frame E whose
+  origin is the camera centre's foot on the floor (W's z = 0) and whose x axis is the camera's
+  viewing direction projected on the floor. It is built by
+  ``systems/imagination/observed_map.build_observed_map`` only for a backend that asks for it
+  (``observed_map_spec`` attribute, e.g. ``learned``) and only when the caller passes the
+  occupancy map (AsyncImagination does); never from the scenario. ``X_WE`` relates it to W; a
+  backend that honours the "gravity only" rule uses ``X_WC⁻¹ · X_WE`` (which depends on the camera
+  height and gravity direction alone, not on the robot's position or yaw). The ``remote`` backend
+  explicitly ignores it: FlashWorld's request format has no slot for a map (tested).
+- ``ImaginedScene`` Gaussians may carry the backend's own per-primitive labels and confidences;
+  semantic transfer keeps them wherever no labelled view casts a depth-consistent vote (it always
+  did: "no vote → backend label"; ``own_labels`` records that the labels are meaningful, and the
+  pipeline counts ``num_own_labels_kept``).
+- ``ImaginedScene.is_metric`` (and a backend's ``is_metric`` attribute): the scene is at metric
+  scale in Ŵ. Scale alignment then *checks* the scale instead of applying it: the median ratio is
+  still estimated where there is overlap and recorded (``FutureRecord.scale``,
+  ``scale_deviates`` when |log s| > log(1 + ``ImaginationConfig.metric_scale_tolerance``)), but the
+  future is transformed at s = 1 with c_align = 1, and a failed estimate (no overlap) does not
+  reject it.
+
 Naming rule: anything that is not a real generative world model says so. ``is_oracle`` marks
 simulation-only upper bounds; every result that an oracle touches carries that flag.
 """
@@ -31,6 +56,46 @@ class WorldModelError(RuntimeError):
 
 
 @dataclasses.dataclass(kw_only=True)
+class ObservedMap:
+    """The navigator's own top-down map around the robot (module doc), cells of ``resolution``.
+
+    Frame E: origin at the camera centre's foot on the floor, x = the camera's viewing direction
+    projected on the floor, y = left, z = up.  ``cells[i, j]`` covers E-x in
+    ``x_min + [j, j+1) * resolution`` and E-y in ``y_min + [i, i+1) * resolution`` (rows follow y,
+    columns follow x, as OccupancyMap does).  Every array is (H, W).
+    """
+
+    resolution: float  # m per cell
+    x_min: float  # m, E-x of the crop's first column's edge
+    y_min: float  # m, E-y of the crop's first row's edge
+    X_WE: np.ndarray  # (4, 4) pose of E in W
+    known: np.ndarray  # bool, the cell was observed (explored)
+    free: np.ndarray  # bool, observed free floor
+    occupied: np.ndarray  # bool, observed obstacle
+    hazard: np.ndarray  # bool, observed negative obstacle (pit / drop)
+    category: np.ndarray  # int32 category id voted by the observed Gaussians in the cell (0 = none)
+    height: np.ndarray  # float32 m, highest observed Gaussian in the cell above the floor (0 = none)
+
+    @property
+    def shape(self) -> tuple:
+        return self.known.shape
+
+    def problems(self) -> list[str]:
+        out = []
+        shape = np.shape(self.known)
+        if len(shape) != 2 or 0 in shape:
+            return [f"observed map must be a non-empty (H, W) grid, got {shape}"]
+        for name in ("free", "occupied", "hazard", "category", "height"):
+            if np.shape(getattr(self, name)) != shape:
+                out.append(f"observed map {name} shape {np.shape(getattr(self, name))} != {shape}")
+        if not (np.isfinite(self.resolution) and self.resolution > 0):
+            out.append("observed map resolution must be > 0")
+        if np.shape(self.X_WE) != (4, 4) or not np.all(np.isfinite(self.X_WE)):
+            out.append("observed map X_WE must be a finite 4x4 pose")
+        return out
+
+
+@dataclasses.dataclass(kw_only=True)
 class ImaginationRequest:
     rgb: np.ndarray  # (H, W, 3) uint8, current colour image
     depth: np.ndarray  # (H, W) float32 metres, 0 = invalid
@@ -43,6 +108,7 @@ class ImaginationRequest:
     traj_id: int = 0  # index of this trajectory in the ensemble (written into traj_id)
     seed: int = 0  # randomness of stochastic backends
     text_prompt: str = ""  # e.g. the instruction; FlashWorld accepts a text prompt
+    observed_map: ObservedMap | None = None  # the navigator's own map around the robot (module doc); None = not given
 
     def problems(self) -> list[str]:
         out = []
@@ -62,6 +128,8 @@ class ImaginationRequest:
             out.append(f"trajectory must be (N_pose >= 1, 4, 4), got shape {self.X_WhatC.shape}")
         elif not np.all(np.isfinite(self.X_WhatC)):
             out.append("trajectory poses must be finite")
+        if self.observed_map is not None:
+            out.extend(self.observed_map.problems())
         return out
 
 
@@ -72,6 +140,8 @@ class ImaginedScene:
     is_oracle: bool  # True for simulation-only upper bounds
     wall_time_s: float  # the backend's own wall time
     samples: int = 1  # ensemble members merged into this scene (the "superposition")
+    is_metric: bool = False  # metric scale in Ŵ: alignment checks the scale instead of applying it (module doc)
+    own_labels: bool = False  # the Gaussians' labels are the backend's own predictions (kept where no view votes)
     info: dict = dataclasses.field(default_factory=dict)
 
 
