@@ -52,7 +52,7 @@ class NavigatorConfig:
     use_favm: bool = False  # add the imagination stage (sampler, async world model, FAVM)
     sampler: SamplerParams = dataclasses.field(default_factory=SamplerParams)
     imagination: AsyncImaginationParams = dataclasses.field(default_factory=AsyncImaginationParams)
-    world_model: str = "layout"  # layout | oracle | noisy_oracle | none | remote (systems/imagination/world_models/registry.py)
+    world_model: str = "layout"  # layout | learned | oracle | noisy_oracle | none | remote (systems/imagination/world_models/registry.py)
     language_prior: str = "minilm"  # "minilm" (the shipped table) | "uniform" (labelled no-prior)
 
 

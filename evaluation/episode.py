@@ -43,7 +43,7 @@ PATH_SAMPLE_S = 0.1  # executed path sampled at this period for path length
 IMAGINATION_VARIANTS = ("full", "n1", "n5", "beta02", "beta08", "no_E", "no_S", "no_R")
 NAVIGATOR_VARIANTS = ("no_imagination", "frontier", "random") + IMAGINATION_VARIANTS
 VARIANTS = NAVIGATOR_VARIANTS + ("scripted",)
-WORLD_MODELS = ("layout", "oracle", "noisy_oracle", "none", "remote")
+WORLD_MODELS = ("layout", "oracle", "noisy_oracle", "none", "remote", "learned")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -59,7 +59,7 @@ class EpisodeConfig:
     navigator: NavigatorConfig | None = None  # None: the variant's preset
     segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
     faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/sim/fault_injection.py)
-    world_model: str = "layout"  # imagination variants only: layout | oracle | noisy_oracle | none
+    world_model: str = "layout"  # imagination variants only: layout | learned | oracle | noisy_oracle | none
     # imagination latency in sim time (systems/imagination/latency.py): "modelled" (the backend's figure;
     # deterministic), "flashworld" (the paper's 3 s per trajectory), "fixed:SECONDS" per trajectory, or
     # "measured" (this host's wall time: latency studies only, the outcome then depends on the machine)

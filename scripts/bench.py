@@ -120,6 +120,60 @@ def bench_favm(repeat: int = 20) -> list[dict]:
                  target_s=0.020, notes="bin_fraction 0.4", cpu_median_s=LAST_CPU["favm"])]
 
 
+def bench_learned(repeats: int = 15) -> list[dict]:
+    """The `learned` backend (issue 16): one trigger (N = 3 trajectories: the map prediction once,
+    then 3 renders) on the cat_behind_sofa start view, the observed map from the mapper's own
+    first frame, torch on one thread.
+    Rows {name, median_s, p90_s, target_s, notes}; run on one core
+    (the bench lives here: it needs the mapper, which the imagination stage may not import)."""
+    from systems.imagination.world_models.learned import LearnedWorldModel
+    reqs = learned_demo_requests()
+    if not reqs:
+        return [dict(name="learned", median_s=float("nan"), p90_s=float("nan"),
+                     notes="the occluder sampler found no valid trajectory")]
+    dut = LearnedWorldModel()
+    for r in reqs:
+        dut.imagine(r)
+    ts, ts_pred, cpu, n = [], [], [], []
+    for _ in range(repeats):
+        dut._cache_key = None  # a fresh trigger: the prediction is recomputed
+        t, c = time.perf_counter(), time.thread_time()
+        dut.predict(reqs[0].observed_map)
+        ts_pred.append(time.perf_counter() - t)
+        for r in reqs:
+            n.append(len(dut.imagine(r).gaussians))
+        ts.append(time.perf_counter() - t)
+        cpu.append(time.thread_time() - c)
+    return [dict(name=f"learned imagine / trigger (N = {len(reqs)} trajectories, {reqs[0].X_WhatC.shape[0]} poses each)",
+                 median_s=float(np.median(ts)), p90_s=float(np.percentile(ts, 90)), target_s=0.050,
+                 notes=(f"thread CPU median {1e3 * np.median(cpu):.1f} ms; map prediction median "
+                        f"{1e3 * np.median(ts_pred):.1f} ms (once per trigger); {int(np.median(n))} Gaussians per "
+                        "future; issue 16: <= 50 ms per trigger on one core"))]
+
+
+def learned_demo_requests(scenario: str = "cat_behind_sofa", width: int = 640, height: int = 480, seed: int = 0):
+    """layout.demo_requests with the observed map the navigator would pass: the start frame
+    integrated by the project's own mapper (systems/perception/mapping), cropped by
+    observed_map.build_observed_map.  Needs open3d ray casting."""
+    import dataclasses
+    from systems.imagination.observed_map import build_observed_map
+    from systems.imagination.world_models.layout import demo_requests as layout_requests
+    from systems.perception.mapper_config import MapperConfig
+    from systems.perception.mapping import empty_mapper_state, integrate_frame
+    from systems.perception.occupancy import occupancy_map
+    from systems.perception.voxel_map import gaussians_from_voxels
+    from systems.types import RgbdFrame
+    reqs = layout_requests(scenario, width, height, seed)
+    if not reqs:
+        return []
+    r0 = reqs[0]
+    frame = RgbdFrame(rgb=r0.rgb, depth=r0.depth, labels=r0.labels, K=r0.K, X_WC=r0.X_WC, timestamp=0.0,
+                      source="replay")
+    st = integrate_frame(empty_mapper_state(MapperConfig()), frame, MapperConfig())
+    obs = build_observed_map(occupancy_map(st.grid), gaussians_from_voxels(st.voxels), r0.X_WC)
+    return [dataclasses.replace(r, observed_map=obs) for r in reqs]
+
+
 def enclosed_target_scenario(family: str = "apartment", seed: int = 8):
     """A generated scene whose target instances are boxed in by walls (0.25 m around the
     footprint): the target can never be seen or reached, so a navigator explores until
@@ -208,6 +262,7 @@ STAGES = [
     ("systems.imagination.occluder_sampler", "bench_sampler"),
     ("systems.imagination.world_models.ply_io", "bench_ply"),
     ("systems.imagination.world_models.layout", "bench_layout"),
+    (__name__, "bench_learned"),
     ("systems.imagination.benchmarks", "bench_imagination"),
     ("systems.imagination.world_models.remote", "bench_remote"),
     (__name__, "bench_value_map"),

@@ -118,6 +118,12 @@ def check_run_options(args) -> RunOptions:
         bad = [w for w in wms if w not in WORLD_MODELS]
         if bad or not wms:
             raise UsageError(f"unknown world model(s) {', '.join(bad) or '(none)'}; known: auto, {', '.join(WORLD_MODELS)}")
+        if "learned" in wms:  # missing / corrupt weights: one line before any work
+            from systems.imagination.world_models.registry import check_available
+            try:
+                check_available("learned")
+            except ValueError as e:
+                raise UsageError(f"--world-model learned: {e}") from None
     latencies = _split(getattr(args, "latency", "modelled")) or ["modelled"]
     for lat in latencies:
         try:
@@ -272,7 +278,7 @@ def make_parser() -> argparse.ArgumentParser:
                     help="HM3D suites: the folder the episodes' scene_id is relative to (habitat's "
                     "scenes_dir, e.g. data/scene_datasets); default: next to the episode file")
     ap.add_argument("--variants", default="no_imagination")
-    ap.add_argument("--world-model", default="auto", help="auto | comma list of layout, oracle, noisy_oracle, none, "
+    ap.add_argument("--world-model", default="auto", help="auto | comma list of layout, learned, oracle, noisy_oracle, none, "
                     "remote (imagination variants only)")
     ap.add_argument("--sweep", nargs="?", const="default", default=None, metavar="GRID",
                     help=f"noisy_oracle fidelity grid for the imagination variants (default {DEFAULT_SWEEP})")

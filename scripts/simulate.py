@@ -125,6 +125,12 @@ def check_args(args) -> tuple[int, int]:
     if args.max_steps is not None and args.max_steps <= 0:
         raise UsageError(f"--max-steps must be > 0 (got {args.max_steps})")
     check_scenario_spec(args.scenario, args.hm3d_scenes)
+    if args.world_model == "learned":  # missing / corrupt weights: one line before any work
+        from systems.imagination.world_models.registry import check_available
+        try:
+            check_available(args.world_model)
+        except ValueError as e:
+            raise UsageError(f"--world-model learned: {e}") from None
     return resolution
 
 

@@ -257,9 +257,11 @@ class AsyncImagination(LeafSystem):
         output.SetFromVector([1.0 if self._get(context).status.waiting else 0.0])
 
     # -- the job --------------------------------------------------------------------------------
-    def _run_job(self, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int):
+    def _run_job(self, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int, occupancy=None):
+        # occupancy: the mapper's OccupancyMap (this system's `occupancy` input), for backends that
+        # take the request's observed map (issue 16; others never see it).
         return imagine_futures(frame, trajectories, self._wm, g_obs, self._params.imagination, seed,
-                               text_prompt=self._prompt)
+                               text_prompt=self._prompt, occupancy=occupancy)
 
     def _update(self, context: Context, state: State) -> None:
         p = self._params
@@ -315,7 +317,7 @@ class AsyncImagination(LeafSystem):
                 ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
                 hung = False
                 try:
-                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed).result(timeout=p.hang_guard_wall_s)
+                    res = ex.submit(self._run_job, frame, trajs, g_obs, seed, occ).result(timeout=p.hang_guard_wall_s)
                 except concurrent.futures.TimeoutError:
                     res, hung = None, True
                     st = dataclasses.replace(st, status=dataclasses.replace(
@@ -341,7 +343,7 @@ class AsyncImagination(LeafSystem):
                 else:
                     st = dataclasses.replace(st, job=job)
             else:
-                fut = self._pool.submit(self._run_job, frame, trajs, g_obs, seed)
+                fut = self._pool.submit(self._run_job, frame, trajs, g_obs, seed, occ)
                 st = dataclasses.replace(st, job=_Job(started=now, available_at=math.inf, result=fut,
                                                       trajectories=trajs, wall_start=time.perf_counter()))
         # 3) Waiting (sim protocol): the robot holds while a job is in flight.

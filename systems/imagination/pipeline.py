@@ -12,6 +12,10 @@ For each camera trajectory τ^(v) of the ensemble (systems/imagination/occluder_
    footprint, which biases slanted surfaces such as the floor ~2 % towards the camera).
    Rejected (with a reason): overlap < ``min_overlap``, |Ω| < ``min_overlap_pixels``, s
    non-finite or outside [``scale_min``, ``scale_max``].
+   A metric backend (``ImaginedScene.is_metric``, e.g. ``learned``) is checked, not rescaled:
+   s^(v) is still estimated and recorded (``scale``, ``scale_deviates`` beyond
+   ``metric_scale_tolerance``), the transform uses s = 1 and c_align = 1, and a failed estimate
+   does not reject the future (world_models/base.py, "Protocol growth").
 3. Transform to W.  μ̃ = R_t (s μ̂) + t_t,  rad̃ = s rad̂  with (R_t, t_t) = X_WC.
 4. Semantic transfer.  Every available labelled view m (the current observation; the virtual
    views a backend returns in ``ImaginedScene.info["views"]``), p_i^(m) = π(K T_{C_m←W} μ_i), a

@@ -1,7 +1,9 @@
 """World-model factory: ``make_world_model(name, config, scenario=None)`` (DESIGN.md §8).
 
 Names: "layout" (default, training-free; systems/imagination/world_models/layout.py, imported lazily),
-"oracle" / "noisy_oracle" (simulation only, the clearly labelled upper bound: they need the
+"learned" (issue 16: a torch UNet-ensemble map completer trained on procedural homes of the
+training seed range; systems/imagination/world_models/learned.py, weights in models/world_model/;
+missing or corrupt weights: ValueError with one line), "oracle" / "noisy_oracle" (simulation only, the clearly labelled upper bound: they need the
 scenario whose true scene they render), "none" (the paper's No Imagination row).
 
 ``config`` is the backend's config dataclass (``config_type(name)``), a dict / YAML text of it
@@ -15,7 +17,7 @@ from pydrake.common.yaml import yaml_load_typed
 
 from systems.imagination.world_models.base import NoImagination
 
-WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none", "remote")
+WORLD_MODEL_NAMES = ("layout", "oracle", "noisy_oracle", "none", "remote", "learned")
 ORACLE_NAMES = ("oracle", "noisy_oracle")
 
 
@@ -25,6 +27,9 @@ def config_type(name: str):
     if name == "remote":
         from systems.imagination.world_models.remote import RemoteConfig
         return RemoteConfig
+    if name == "learned":
+        from systems.imagination.world_models.learned import LearnedConfig
+        return LearnedConfig
     if name == "oracle":
         from systems.imagination.world_models.oracle import OracleConfig
         return OracleConfig
@@ -57,6 +62,19 @@ def _load_config(name: str, config):
     return yaml_load_typed(schema=schema, data=text)
 
 
+def check_available(name: str, weights: str | None = None) -> None:
+    """Raises ValueError (one line) when a backend cannot be built on this machine for a reason a
+    command line should report before any work: the `learned` backend's weights missing or corrupt.
+    Other backends: nothing to check here (their errors surface at construction)."""
+    if _canonical(name) == "learned":
+        from systems.imagination.world_models.wm_net.net import WeightsError, load_weights
+        from systems.imagination.world_models.learned import LearnedConfig
+        try:
+            load_weights(LearnedConfig().weights if weights is None else weights)
+        except WeightsError as e:
+            raise ValueError(str(e)) from None
+
+
 def make_world_model(name: str, config=None, scenario=None):
     """Builds a WorldModel by name.
 
@@ -71,6 +89,13 @@ def make_world_model(name: str, config=None, scenario=None):
     if key == "remote":  # a client of scripts/serve_world_model.py (FlashWorld's request format)
         from systems.imagination.world_models.remote import RemoteConfig, RemoteWorldModel
         return RemoteWorldModel(config if config is not None else RemoteConfig())
+    if key == "learned":
+        from systems.imagination.world_models.base import WorldModelError
+        from systems.imagination.world_models.learned import LearnedWorldModel
+        try:
+            return LearnedWorldModel(config)
+        except WorldModelError as e:
+            raise ValueError(str(e)) from None
     if key == "layout":
         try:
             from systems.imagination.world_models.layout import LayoutWorldModel

@@ -18,6 +18,11 @@ The client is only as real as the server's backend: ``ImaginedScene.backend`` is
 ``"remote: <server backend>"`` and ``is_oracle`` is the server's flag (an oracle behind the
 service stays labelled an oracle).
 
+The request's ``observed_map`` (base.py, issue 16) is explicitly IGNORED: FlashWorld's request
+format has no slot for a top-down map, so the client sends the same bytes with or without one
+(``RemoteWorldModel.observed_map_spec = None``, so the pipeline does not even build it;
+tests/test_learned_world_model.py checks the bytes).
+
 No pickle anywhere: JSON in, PLY out. Optional dependencies (the ``remote`` extra): httpx for the
 client; fastapi + uvicorn (+ pydantic) for the service; imported only when used.
 
@@ -124,6 +129,7 @@ class RemoteWorldModel:
     """
 
     name = "remote"
+    observed_map_spec = None  # the request's observed map is explicitly not sent (module doc)
 
     def __init__(self, config: RemoteConfig | None = None):
         try:

@@ -64,6 +64,9 @@ def category_of_class(cls) -> np.ndarray:
     return table[np.asarray(cls, np.int64)]
 
 
+CLASS_TO_CATEGORY = category_of_class(np.arange(NUM_CLASSES))  # (NUM_CLASSES,) label of an imagined primitive per class
+
+
 def encode_input(known, free, occupied, hazard, obs_class, height) -> np.ndarray:
     """(NUM_INPUT_CHANNELS, H, W) float32 network input from the observed map's arrays.
 
