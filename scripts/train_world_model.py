@@ -73,6 +73,7 @@ def main(argv=None) -> int:
     from systems.imagination.world_models.wm_net.net import NetConfig, count_parameters, save_weights
     from systems.imagination.world_models.wm_net.train import TrainConfig, evaluate_loss, train
 
+    commit = _git_commit()  # at the start: the code that trains (later edits must not relabel it)
     cfg = SampleConfig(walks_per_scene=args.walks, **camera_defaults())
     spec = ObservedMapSpec()
     t0 = time.perf_counter()
@@ -97,14 +98,12 @@ def main(argv=None) -> int:
         if step % 10 == 0:
             pbar.set_postfix(loss=f"{loss:.3f}")
 
-    val_before = None
     model, hist = train(samples, ncfg, tcfg, seed=args.seed, minutes=args.minutes, progress=prog,
                         val_samples=val, val_every=250)
     pbar.close()
     val_loss = evaluate_loss(model, val, tcfg)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    commit = _git_commit()
     card = {
         "model": "learned world model: ensemble of small UNets over the egocentric observed-map crop (issue 16)",
         "weights": out.name,

@@ -222,11 +222,11 @@ def test_pipeline_end_to_end_metric_and_own_labels(dut, start):
 
 def test_leakage_identical_observation_identical_futures(dut):
     """Two scenes identical in everything the robot observes at the start, different behind the
-    sofa (the cat moved and a backpack added there): identical futures."""
+    sofa (the cat moved 0.3 m and a backpack added there): identical futures."""
     sc_a = load_scenario(CAT_YAML)
-    sc_b = dataclasses.replace(sc_a, objects=[dataclasses.replace(o, center=[o.center[0] + 0.4, o.center[1]])
+    sc_b = dataclasses.replace(sc_a, objects=[dataclasses.replace(o, center=[o.center[0] + 0.3, o.center[1]])
                                               if o.category == "cat" else o for o in sc_a.objects]
-                               + [dataclasses.replace(sc_a.objects[1], category="backpack", center=[3.4, 3.9])])
+                               + [dataclasses.replace(sc_a.objects[1], category="backpack", center=[4.0, 4.2])])
     fa, occ_a, g_a, tr_a = observe(sc_a)
     fb, occ_b, g_b, tr_b = observe(sc_b)
     assert np.array_equal(fa.depth, fb.depth) and np.array_equal(fa.labels, fb.labels)  # the precondition

@@ -64,7 +64,7 @@ class MethodOutput:
     p_occ: np.ndarray | None = None  # (N, H, W) float P(occupied); None: the method has no probabilities
 
 
-def learned_output(model, samples, batch: int = 32, target_threshold: float = 0.2) -> MethodOutput:
+def learned_output(model, samples, batch: int = 32, target_threshold: float = 0.16) -> MethodOutput:
     import torch
     occ_lut = np.zeros(C.NUM_CLASSES, bool)
     occ_lut[list(C.OCCUPIED_CLASSES)] = True
@@ -225,3 +225,20 @@ def metrics(samples, out: MethodOutput) -> dict:
 
 
 import scipy.stats  # noqa: E402  (auc)
+
+
+def choose_target_threshold(samples, out: MethodOutput, grid=None) -> tuple:
+    """(threshold, F1) maximising the F1 of hidden target cells over ``grid`` — to be run on
+    TRAINING-range validation samples only (the backend's ``target_min_probability``)."""
+    grid = np.round(np.arange(0.02, 0.62, 0.02), 2) if grid is None else grid
+    hid = hidden_mask(samples)
+    tt = true_target(samples)[hid]
+    sc = out.target_score[hid]
+    best = (float(grid[0]), -1.0)
+    for t in grid:
+        tp = sc >= t
+        n_tp = float(np.sum(tt & tp))
+        f1 = 2 * n_tp / (tt.sum() + tp.sum()) if (tt.sum() + tp.sum()) else 0.0
+        if f1 > best[1]:
+            best = (float(t), float(f1))
+    return best
