@@ -42,6 +42,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7, help="sample seed (walks)")
     ap.add_argument("--out", default=str(ROOT / "docs/world_model_offline.md"))
     ap.add_argument("--json", default="")
+    ap.add_argument("--choose-threshold", default="", metavar="SEEDS",
+                    help="instead: print the F1-optimal target threshold on these TRAINING-range seeds (homes + "
+                         "apartment; the backend's target_min_probability is chosen this way) and exit")
     args = ap.parse_args(argv)
     from evaluation.suites import parse_seeds
     from scenes.generator import FAMILIES
@@ -55,6 +58,8 @@ def main(argv=None) -> int:
         check_seeds(seeds, "evaluation")
         prior_seeds = parse_seeds(args.prior_seeds)
         check_seeds(prior_seeds, "training")
+        choose = parse_seeds(args.choose_threshold) if args.choose_threshold else []
+        check_seeds(choose, "training")
         if args.walks < 1 or args.threads < 1:
             raise UsageError("--walks and --threads must be >= 1")
         from systems.imagination.world_models.wm_net.net import WeightsError, load_weights
@@ -72,12 +77,21 @@ def main(argv=None) -> int:
     from tqdm import tqdm
     torch.set_num_threads(args.threads)
     from systems.imagination.observed_map import ObservedMapSpec
+    from systems.imagination.world_models.learned import LearnedConfig
     from systems.imagination.world_models.wm_net import metrics as M
     from systems.imagination.world_models.wm_net.data import SampleConfig, camera_defaults, make_samples
 
     cfg = SampleConfig(walks_per_scene=args.walks, **camera_defaults())
     spec = ObservedMapSpec()
     t0 = time.perf_counter()
+    if choose:
+        s = make_samples(["homes", "apartment"], choose, dataclasses.replace(cfg, walks_per_scene=10), spec,
+                         purpose="training", sample_seed=args.seed)
+        out = M.learned_output(model, s)
+        t, f1 = M.choose_target_threshold(s, out)
+        print(json.dumps({"seeds": args.choose_threshold, "samples": len(s), "target_threshold": t, "f1": f1,
+                          "at_0.2": M.metrics(s, dataclasses.replace(out, target_pred=out.target_score >= 0.2))}))
+        return 0
     bar = tqdm(total=2 * len(prior_seeds) + len(fams) * len(seeds), desc="scenes", unit="scene", file=sys.stderr)
     prior_train = make_samples(["homes", "apartment"], prior_seeds, dataclasses.replace(cfg, walks_per_scene=6), spec,
                                purpose="training", sample_seed=args.seed, progress=bar.update)
@@ -87,7 +101,8 @@ def main(argv=None) -> int:
     for fam in fams:
         s = make_samples([fam], seeds, cfg, spec, purpose="evaluation", sample_seed=args.seed, progress=bar.update)
         start = np.arange(len(s)) % args.walks == 0  # the start view of each scene
-        outs = {"learned": M.learned_output(model, s), "prior": prior.output(s),
+        thr = LearnedConfig().target_min_probability
+        outs = {"learned": M.learned_output(model, s, target_threshold=thr), "prior": prior.output(s, thr),
                 "layout (rules on the grid)": M.layout_grid_output(s, spec, hfov_deg=cfg.hfov_deg)}
         res = {}
         for name, out in outs.items():
@@ -124,8 +139,9 @@ def main(argv=None) -> int:
                 lines.append(f"| {fam} ({r['scenes']} scenes) | {name} | {mm['hidden_cells']} | "
                              + " | ".join(_fmt(mm[k]) for k, _ in METRICS) + " |")
         lines.append("")
-    lines += ["Target recall / precision: cells with P(target) ≥ 0.2 (the backend's a-priori "
-              "`target_min_probability`, not tuned on these seeds) against the hidden cells of the scene's target "
+    lines += [f"Target recall / precision: cells with P(target) ≥ {LearnedConfig().target_min_probability} (the "
+              "backend's `target_min_probability`, chosen F1-optimal on training-range validation seeds with "
+              "`--choose-threshold`, never on these seeds) against the hidden cells of the scene's target "
               "category; AUC is threshold-free.", ""]
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     Path(args.out).write_text("\n".join(lines) + "\n")

@@ -42,8 +42,10 @@ def main(argv=None) -> int:
     ap.add_argument("--homes-seeds", default="10000-10299", help="homes generator seeds (training range)")
     ap.add_argument("--apartment-seeds", default="10000-10299", help="apartment generator seeds (training range)")
     ap.add_argument("--val-seeds", default="19000-19019", help="held-out seeds (training range, both families) for the validation loss")
-    ap.add_argument("--walks", type=int, default=10, help="samples (random walks) per scene")
-    ap.add_argument("--minutes", type=float, default=12.0, help="optimisation budget (wall minutes)")
+    ap.add_argument("--walks", type=int, default=16, help="samples (random walks) per scene")
+    ap.add_argument("--minutes", type=float, default=20.0, help="optimisation budget (wall minutes)")
+    ap.add_argument("--cache", default="", help="an .npz of the generated samples: written after generation, "
+                    "read instead of generating when it exists with the same seeds / walks / seed")
     ap.add_argument("--max-steps", type=int, default=100_000, help="optimiser step cap")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (set explicitly)")
     ap.add_argument("--seed", type=int, default=0, help="seed of sampling, initialisation and batches")
@@ -78,14 +80,23 @@ def main(argv=None) -> int:
     spec = ObservedMapSpec()
     t0 = time.perf_counter()
     n_scenes = len(seeds["homes_seeds"]) + len(seeds["apartment_seeds"]) + 2 * len(seeds["val_seeds"])
-    bar = tqdm(total=n_scenes, desc="scenes", unit="scene", file=sys.stderr)
-    parts = [make_samples([fam], seeds[key], cfg, spec, sample_seed=args.seed, progress=bar.update)
-             for fam, key in (("homes", "homes_seeds"), ("apartment", "apartment_seeds"))]
-    from systems.imagination.world_models.wm_net.data import Samples
-    samples = Samples.concat(parts)
-    val = make_samples(["homes", "apartment"], seeds["val_seeds"], cfg, spec, sample_seed=args.seed + 1,
-                       progress=bar.update)
-    bar.close()
+    from systems.imagination.world_models.wm_net.data import load_samples, save_samples
+    key = json.dumps({"seeds": [args.homes_seeds, args.apartment_seeds, args.val_seeds], "walks": args.walks,
+                      "seed": args.seed, "cfg": __import__("dataclasses").asdict(cfg)}, sort_keys=True)
+    cached = load_samples(args.cache, key) if args.cache else None
+    if cached is not None:
+        samples, val = cached
+        print(f"samples read from {args.cache}", file=sys.stderr)
+    else:
+        bar = tqdm(total=n_scenes, desc="scenes", unit="scene", file=sys.stderr)
+        samples = make_samples(["homes"], seeds["homes_seeds"], cfg, spec, sample_seed=args.seed, progress=bar.update)
+        samples = samples.concat([samples, make_samples(["apartment"], seeds["apartment_seeds"], cfg, spec,
+                                                        sample_seed=args.seed, progress=bar.update)])
+        val = make_samples(["homes", "apartment"], seeds["val_seeds"], cfg, spec, sample_seed=args.seed + 1,
+                           progress=bar.update)
+        bar.close()
+        if args.cache:
+            save_samples(args.cache, key, samples, val)
     data_s = time.perf_counter() - t0
     print(f"{len(samples)} training samples, {len(val)} validation samples in {data_s:.0f} s", file=sys.stderr)
 
@@ -114,7 +125,8 @@ def main(argv=None) -> int:
         "seed_ranges": {"homes": args.homes_seeds, "apartment": args.apartment_seeds,
                         "validation (homes + apartment)": args.val_seeds,
                         "purpose": "training (scenes/seeds.py: 10000 and up); no evaluation, calibration or hand-written scene"},
-        "n_scenes": {"homes": int(len(set(parts[0].scene_seed))), "apartment": int(len(set(parts[1].scene_seed)))},
+        "n_scenes": {fam: int(len({s for s, f in zip(samples.scene_seed, samples.family) if f == fam}))
+                     for fam in ("homes", "apartment")},
         "n_samples": len(samples), "n_val_samples": len(val),
         "sample_config": __import__("dataclasses").asdict(cfg),
         "crop": __import__("dataclasses").asdict(spec),

@@ -275,4 +275,30 @@ def make_samples(families, seeds, cfg: SampleConfig | None = None, spec: Observe
     return Samples.concat(parts)
 
 
+def save_samples(path, key: str, train: Samples, val: Samples) -> None:
+    """Both sample sets in one .npz (no pickle), tagged with ``key`` (the generating arguments)."""
+    arrays = {"key": np.array(key)}
+    for tag, s in (("train", train), ("val", val)):
+        for f in dataclasses.fields(Samples):
+            v = getattr(s, f.name)
+            arrays[f"{tag}.{f.name}"] = np.array(v) if f.name == "family" else v
+    np.savez_compressed(path, **arrays)
+
+
+def load_samples(path, key: str):
+    """(train, val) from save_samples' file if it exists with the same ``key``, else None."""
+    import os
+    if not os.path.isfile(path):
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        if str(z["key"]) != key:
+            return None
+        out = []
+        for tag in ("train", "val"):
+            kw = {f.name: z[f"{tag}.{f.name}"] for f in dataclasses.fields(Samples)}
+            kw["family"] = [str(x) for x in kw["family"]]
+            out.append(Samples(**kw))
+    return tuple(out)
+
+
 assert TRAINING.start == 10000  # the model card records this range

@@ -1,7 +1,7 @@
 """The training loop of the learned world model (issue 16, item 3): pure function of the samples,
 the config and the seed; the loss is taken on HIDDEN cells only (cells the partial map did not
 observe), class cross-entropy (goal classes up-weighted: they are rare and what the search needs)
-plus an L1 height loss on hidden occupied cells.  Each ensemble member draws its own mini-batches
+plus an L1 height loss on hidden occupied cells (goal classes may be up-weighted, ``goal_weight``).  Each ensemble member draws its own mini-batches
 (its own permutation of the samples) so the members differ by data order and initialisation.
 """
 
@@ -20,7 +20,7 @@ class TrainConfig:
     batch: int = 16  # samples per member and step
     lr: float = 2e-3  # Adam learning rate (cosine-decayed to 5 % over the budget)
     weight_decay: float = 1e-4  # AdamW weight decay
-    goal_weight: float = 4.0  # cross-entropy weight of the goal classes (rare, the search's signal)
+    goal_weight: float = 1.0  # cross-entropy weight of the goal classes (1 = plain CE, calibrated probabilities; 4.0 in the first run inflated P(goal) and P(occupied): ECE 0.11-0.15)
     height_weight: float = 0.5  # weight of the L1 height loss (hidden occupied cells, height / HEIGHT_SCALE)
     flip: bool = True  # augmentation: mirror the crop left-right (E-y -> -E-y) with probability 0.5
     max_steps: int = 100_000  # hard cap on optimiser steps (the time budget usually ends first)
