@@ -68,6 +68,11 @@ CASES = [
     ("build_language_prior.py", ["--check", "--out", f"{T}/nope.json"], "nope.json"),
     ("bench.py", ["--only", "no_such_bench", "--json", f"{T}/b.json"], "'no_such_bench'"),
     ("bench_sim.py", ["x"], "'x'"),
+    # the learned world model (issue 16): seeds outside their purpose's range, missing weights
+    ("train_world_model.py", ["--homes-seeds", "0-9", "--out", f"{T}/w.pt", "--card", f"{T}/c.json"],
+     "outside the training range"),
+    ("eval_world_model.py", ["--seeds", "10000-10009", "--out", f"{T}/o.md"], "outside the evaluation range"),
+    ("eval_world_model.py", ["--weights", f"{T}/nope.pt", "--out", f"{T}/o.md"], "weights not found"),
 ]
 
 
