@@ -101,18 +101,22 @@ def main(argv=None) -> int:
     for fam in fams:
         s = make_samples([fam], seeds, cfg, spec, purpose="evaluation", sample_seed=args.seed, progress=bar.update)
         start = np.arange(len(s)) % args.walks == 0  # the start view of each scene
+        unseen = ~np.any(s.known & (s.obs_cls.astype(np.int64) == s.target_class.astype(np.int64)[:, None, None]),
+                         axis=(1, 2))  # no cell of the target observed: what imagination is for
         thr = LearnedConfig().target_min_probability
         outs = {"learned": M.learned_output(model, s, target_threshold=thr), "prior": prior.output(s, thr),
                 "layout (rules on the grid)": M.layout_grid_output(s, spec, hfov_deg=cfg.hfov_deg)}
         res = {}
         for name, out in outs.items():
             res[name] = M.metrics(s, out)
-            sub = s.__class__(**{f.name: (getattr(s, f.name)[start] if f.name != "family"
-                                         else [x for x, k in zip(s.family, start) if k])
-                                for f in dataclasses.fields(s)})
-            sub_out = M.MethodOutput(**{f.name: (None if getattr(out, f.name) is None else getattr(out, f.name)[start])
-                                        for f in dataclasses.fields(out)})
-            res[name]["start_view"] = M.metrics(sub, sub_out)
+            for view, sel in (("start_view", start), ("target_unseen", unseen)):
+                sub = s.__class__(**{f.name: (getattr(s, f.name)[sel] if f.name != "family"
+                                             else [x for x, k in zip(s.family, sel) if k])
+                                    for f in dataclasses.fields(s)})
+                sub_out = M.MethodOutput(**{f.name: (None if getattr(out, f.name) is None else getattr(out, f.name)[sel])
+                                            for f in dataclasses.fields(out)})
+                res[name][view] = M.metrics(sub, sub_out)
+                res[name][view]["samples"] = int(sel.sum())
         results[fam] = {"scenes": int(len(set(s.scene_seed))), "samples": len(s), "methods": res}
     bar.close()
     wall = time.perf_counter() - t0
@@ -129,14 +133,16 @@ def main(argv=None) -> int:
              "Definitions and baselines: `systems/imagination/world_models/wm_net/metrics.py` "
              "(layout: its rules emulated on the grid — its target hypothesis placed every time, an upper bound "
              "of its recall; layout's confidences are not cell probabilities, so no ECE).", ""]
-    for view in ("all", "start_view"):
-        lines += [f"## {'All samples' if view == 'all' else 'Start views only'}", "",
-                  "| family | method | hidden cells | " + " | ".join(h for _, h in METRICS) + " |",
-                  "|---|---|---|" + "---|" * len(METRICS)]
+    titles = {"all": "All samples", "start_view": "Start views only",
+              "target_unseen": "Samples whose target is entirely unseen (no target cell observed: what imagination is for)"}
+    for view in ("all", "start_view", "target_unseen"):
+        lines += [f"## {titles[view]}", "",
+                  "| family | method | samples | hidden cells | " + " | ".join(h for _, h in METRICS) + " |",
+                  "|---|---|---|---|" + "---|" * len(METRICS)]
         for fam, r in results.items():
             for name, m in r["methods"].items():
-                mm = m if view == "all" else m["start_view"]
-                lines.append(f"| {fam} ({r['scenes']} scenes) | {name} | {mm['hidden_cells']} | "
+                mm = m if view == "all" else m[view]
+                lines.append(f"| {fam} ({r['scenes']} scenes) | {name} | {mm.get('samples', r['samples'])} | {mm['hidden_cells']} | "
                              + " | ".join(_fmt(mm[k]) for k, _ in METRICS) + " |")
         lines.append("")
     lines += [f"Target recall / precision: cells with P(target) ≥ {LearnedConfig().target_min_probability} (the "
