@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from systems.gaussians import SOURCE_IMG, Gaussians, make_gaussians
-from systems.imagination.observed_map import ObservedMapSpec, cell_centres_E
+from systems.imagination.observed_map import ObservedMapSpec
 from systems.imagination.world_models.base import ImaginationRequest, ImaginedScene, WorldModelError
 
 WHAT = "learned: UNet-ensemble map completer (trained on procedural homes/apartments), not a generative model"
@@ -135,11 +135,10 @@ def scene_gaussians(obs, pred: Prediction, hidden: np.ndarray, observed: np.ndar
                     target_id: int | None, cfg: LearnedConfig, traj_id: int):
     """(Gaussians in Ŵ, kind array) of the reached cells (module doc, steps 3-4)."""
     from systems.imagination.world_models.wm_net import classes as C
-    spec_like = dataclasses.replace(cfg.crop, resolution=obs.resolution, rows=obs.known.shape[0],
-                                    cols=obs.known.shape[1], x_min=obs.x_min)
-    ctr = cell_centres_E(spec_like)
-    if abs(spec_like.y_min - obs.y_min) > 1e-9:
-        ctr = ctr + np.array([0.0, obs.y_min - spec_like.y_min])
+    H, W = obs.known.shape
+    x = obs.x_min + (np.arange(W) + 0.5) * obs.resolution
+    y = obs.y_min + (np.arange(H) + 0.5) * obs.resolution
+    ctr = np.stack(np.broadcast_arrays(x[None, :], y[:, None]), axis=-1)  # (H, W, 2) E-xy of the cell centres
     pts, labs, conf, kinds = [], [], [], []
     conf_cell = pred.confidence
     cat_of = C.CLASS_TO_CATEGORY
