@@ -48,6 +48,8 @@ def main(argv=None) -> int:
                     "read instead of generating when it exists with the same seeds / walks / seed")
     ap.add_argument("--max-steps", type=int, default=100_000, help="optimiser step cap")
     ap.add_argument("--threads", type=int, default=2, help="torch threads (set explicitly)")
+    ap.add_argument("--goal-weight", type=float, default=1.0, help="cross-entropy weight of the goal classes")
+    ap.add_argument("--init", default="", help="weights to start from (fine-tuning; same architecture)")
     ap.add_argument("--seed", type=int, default=0, help="seed of sampling, initialisation and batches")
     ap.add_argument("--out", default=str(ROOT / "models/world_model/learned.pt"))
     ap.add_argument("--card", default=str(ROOT / "models/world_model/MODEL_CARD.json"))
@@ -100,8 +102,13 @@ def main(argv=None) -> int:
     data_s = time.perf_counter() - t0
     print(f"{len(samples)} training samples, {len(val)} validation samples in {data_s:.0f} s", file=sys.stderr)
 
-    tcfg = TrainConfig(max_steps=args.max_steps)
+    tcfg = TrainConfig(max_steps=args.max_steps, goal_weight=args.goal_weight)
     ncfg = NetConfig()
+    init = None
+    if args.init:
+        from systems.imagination.world_models.wm_net.net import load_weights
+        init, init_meta = load_weights(args.init)
+        ncfg = init.cfg
     pbar = tqdm(desc="train", unit="step", file=sys.stderr)
 
     def prog(step, loss):
@@ -110,7 +117,7 @@ def main(argv=None) -> int:
             pbar.set_postfix(loss=f"{loss:.3f}")
 
     model, hist = train(samples, ncfg, tcfg, seed=args.seed, minutes=args.minutes, progress=prog,
-                        val_samples=val, val_every=250)
+                        val_samples=val, val_every=250, init=init)
     pbar.close()
     val_loss = evaluate_loss(model, val, tcfg)
     out = Path(args.out)
@@ -138,6 +145,7 @@ def main(argv=None) -> int:
         "train_loss_last_50": float(sum(hist["loss"][-50:]) / max(1, len(hist["loss"][-50:]))),
         "val_loss_hidden_cells": val_loss,
         "val_curve": [[s, round(v, 4)] for s, v in zip(hist["val_step"], hist["val_loss"])],
+        "init": (f"fine-tuned from {args.init} (trained at {init_meta.get('git_commit', '?')})" if args.init else "none"),
         "offline_metrics": "docs/world_model_offline.md (scripts/eval_world_model.py on evaluation seeds)",
         "command": "scripts/train_world_model.py " + " ".join(argv if argv is not None else sys.argv[1:]),
     }

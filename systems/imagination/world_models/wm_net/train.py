@@ -75,17 +75,20 @@ def evaluate_loss(model: Ensemble, samples, cfg: TrainConfig, batch: int = 64) -
 
 
 def train(samples, net_cfg: NetConfig | None = None, cfg: TrainConfig | None = None, *, seed: int = 0,
-          minutes: float = 10.0, progress=None, val_samples=None, val_every: int = 200) -> tuple:
+          minutes: float = 10.0, progress=None, val_samples=None, val_every: int = 200,
+          init: Ensemble | None = None) -> tuple:
     """Trains an Ensemble; returns (model in eval mode, history dict).
 
     Stops after ``minutes`` of wall time or ``cfg.max_steps`` steps (the budget is the only
     wall-time dependence: with ``max_steps`` binding the run is a deterministic function of
-    the seed and the samples).  ``progress(step, loss)`` is called every step."""
+    the seed and the samples).  ``init``: an Ensemble to start from (fine-tuning).  ``progress(step, loss)`` is called every step."""
     net_cfg = NetConfig() if net_cfg is None else net_cfg
     cfg = TrainConfig() if cfg is None else cfg
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = Ensemble(net_cfg)
+    if init is not None:  # fine-tune: start from these weights (same architecture)
+        model.load_state_dict(init.state_dict())
     model.train()
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     n = len(samples)
