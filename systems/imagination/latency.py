@@ -42,7 +42,9 @@ MODELLED_LATENCY = {
     "oracle": BackendLatency(per_trajectory_s=0.100, source="bench_imagination oracle backend (87.1 ms) + pipeline "
                                                             "(11.7 ms) per trajectory, one core, 2026-12-17"),
     "noisy_oracle": BackendLatency(per_trajectory_s=0.100, source="as oracle (its noise is a cheap post-process)"),
-    "learned": BackendLatency(per_trajectory_s=0.030, source="PLACEHOLDER"),
+    "learned": BackendLatency(per_trajectory_s=0.025, source="bench_learned (25.0 ms per N = 3 trigger = 8.3 ms) + "
+                                                              "bench_imagination (11.7 ms) per trajectory, one core, "
+                                                              "2026-12-18 (issue 16)"),
     "remote": FLASHWORLD,  # a FlashWorld server: the paper's figure
     "none": BackendLatency(per_trajectory_s=0.0, source="no imagination"),
 }
