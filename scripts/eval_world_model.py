@@ -42,6 +42,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=7, help="sample seed (walks)")
     ap.add_argument("--out", default=str(ROOT / "docs/world_model_offline.md"))
     ap.add_argument("--json", default="")
+    ap.add_argument("--target-threshold", type=float, default=None,
+                    help="P(target) threshold of recall / precision (default: the backend's target_min_probability)")
     ap.add_argument("--choose-threshold", default="", metavar="SEEDS",
                     help="instead: print the F1-optimal target threshold on these TRAINING-range seeds (homes + "
                          "apartment; the backend's target_min_probability is chosen this way) and exit")
@@ -103,7 +105,7 @@ def main(argv=None) -> int:
         start = np.arange(len(s)) % args.walks == 0  # the start view of each scene
         unseen = ~np.any(s.known & (s.obs_cls.astype(np.int64) == s.target_class.astype(np.int64)[:, None, None]),
                          axis=(1, 2))  # no cell of the target observed: what imagination is for
-        thr = LearnedConfig().target_min_probability
+        thr = LearnedConfig().target_min_probability if args.target_threshold is None else args.target_threshold
         outs = {"learned": M.learned_output(model, s, target_threshold=thr), "prior": prior.output(s, thr),
                 "layout (rules on the grid)": M.layout_grid_output(s, spec, hfov_deg=cfg.hfov_deg)}
         res = {}
@@ -145,7 +147,8 @@ def main(argv=None) -> int:
                 lines.append(f"| {fam} ({r['scenes']} scenes) | {name} | {mm.get('samples', r['samples'])} | {mm['hidden_cells']} | "
                              + " | ".join(_fmt(mm[k]) for k, _ in METRICS) + " |")
         lines.append("")
-    lines += [f"Target recall / precision: cells with P(target) ≥ {LearnedConfig().target_min_probability} (the "
+    thr = LearnedConfig().target_min_probability if args.target_threshold is None else args.target_threshold
+    lines += [f"Target recall / precision: cells with P(target) ≥ {thr} (the "
               "backend's `target_min_probability`, chosen F1-optimal on training-range validation seeds with "
               "`--choose-threshold`, never on these seeds) against the hidden cells of the scene's target "
               "category; AUC is threshold-free.", ""]

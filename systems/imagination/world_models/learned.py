@@ -66,7 +66,7 @@ class LearnedConfig:
     column_step: float = 0.1  # m, vertical spacing of an obstacle column's primitives
     column_max_z: float = 1.0  # m, obstacle columns stop here (higher parts are out of the value maps' bands)
     min_confidence: float = 0.05  # cells below this confidence are not imagined
-    target_min_probability: float = 0.08  # p̄[target] from which a target primitive is imagined: F1-optimal on training-range validation seeds 19000-19019 (eval_world_model.py --choose-threshold)
+    target_min_probability: float = 0.24  # p̄[target] from which a target primitive is imagined: F1-optimal on training-range validation seeds 19000-19019 (eval_world_model.py --choose-threshold)
     target_z: float = 0.2  # m, height of an imagined target primitive
     include_observed: bool = True  # add the known occupied cells the rays hit (kind "observed"): lets alignment check the scale
     observed_confidence: float = 0.9  # confidence of those primitives

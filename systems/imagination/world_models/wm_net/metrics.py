@@ -64,7 +64,7 @@ class MethodOutput:
     p_occ: np.ndarray | None = None  # (N, H, W) float P(occupied); None: the method has no probabilities
 
 
-def learned_output(model, samples, batch: int = 32, target_threshold: float = 0.08) -> MethodOutput:
+def learned_output(model, samples, batch: int = 32, target_threshold: float = 0.24) -> MethodOutput:
     import torch
     occ_lut = np.zeros(C.NUM_CLASSES, bool)
     occ_lut[list(C.OCCUPIED_CLASSES)] = True
