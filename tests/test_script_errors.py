@@ -77,6 +77,11 @@ CASES = [
     ("run_hardware_episode.py", ["--collision-monitor", "maybe", "--out", f"{T}/r.json"], "'maybe'"),
     ("calibrate_navigator.py", ["--seeds", "5000", "--configs", '{"a": {"cm.bogus": 1}}', "--out", f"{T}/o.jsonl"],
      "bogus"),
+    # the learned world model (issue 16): seeds outside their purpose's range, missing weights
+    ("train_world_model.py", ["--homes-seeds", "0-9", "--out", f"{T}/w.pt", "--card", f"{T}/c.json"],
+     "outside the training range"),
+    ("eval_world_model.py", ["--seeds", "10000-10009", "--out", f"{T}/o.md"], "outside the evaluation range"),
+    ("eval_world_model.py", ["--weights", f"{T}/nope.pt", "--out", f"{T}/o.md"], "weights not found"),
 ]
 
 

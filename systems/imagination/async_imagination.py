@@ -450,9 +450,12 @@ class AsyncImagination(LeafSystem):
         return self._wm_pool
 
     # -- the job --------------------------------------------------------------------------------
-    def _run_job(self, world_model, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int):
+    def _run_job(self, world_model, frame: RgbdFrame, trajectories: list, g_obs: Gaussians, seed: int,
+                 occupancy=None):
+        # occupancy: the mapper's OccupancyMap (this system's `occupancy` input), for backends that
+        # take the request's observed map (issue 16; others never see it).
         return imagine_futures(frame, trajectories, world_model, g_obs, self._params.imagination, seed,
-                               text_prompt=self._prompt)
+                               text_prompt=self._prompt, occupancy=occupancy)
 
     def _collect(self, st: _State, now: float) -> _State:
         """Threaded mode: polls the executor for the job in flight; hands a finished result over
@@ -513,13 +516,13 @@ class AsyncImagination(LeafSystem):
                                      detections_seen=len(det))
             g_obs = self._g_obs.Eval(context)
             if p.mode == "sim_time":
-                st = self._run_now(st, now, frame, trajs, g_obs, seed)
+                st = self._run_now(st, now, frame, trajs, g_obs, seed, occ)
             else:
                 # Non-blocking: only the job id goes into the state; the result is collected by
                 # a later update (_collect).
                 wall_start = self._executor.clock()
                 job_id = self._executor.submit(
-                    lambda wm, args=(frame, trajs, g_obs, seed): self._run_job(wm, *args))
+                    lambda wm, args=(frame, trajs, g_obs, seed, occ): self._run_job(wm, *args))
                 if job_id is None:
                     st = dataclasses.replace(st, last_done_time=now, status=dataclasses.replace(
                         st.status, faults=_bump(st.status.faults, "no_world_model"),
@@ -537,7 +540,8 @@ class AsyncImagination(LeafSystem):
             waiting=waiting, modelled_wait_s=st.status.modelled_wait_s + wait_add))
         state.get_mutable_abstract_state(int(self._state)).set_value(st)
 
-    def _run_now(self, st: _State, now: float, frame: RgbdFrame, trajs: list, g_obs: Gaussians, seed: int) -> _State:
+    def _run_now(self, st: _State, now: float, frame: RgbdFrame, trajs: list, g_obs: Gaussians, seed: int,
+                 occ=None) -> _State:
         """sim_time mode: the job runs to completion at the trigger (reproducible) and is published
         after its modelled latency. A worker thread with a wall-clock guard catches a backend that
         hangs: abandoned, counted, and its world-model instance retired (never reused)."""
@@ -552,7 +556,7 @@ class AsyncImagination(LeafSystem):
         else:
             ex = concurrent.futures.ThreadPoolExecutor(max_workers=1)
             try:
-                res = ex.submit(self._run_job, wm, frame, trajs, g_obs, seed).result(timeout=p.hang_guard_wall_s)
+                res = ex.submit(self._run_job, wm, frame, trajs, g_obs, seed, occ).result(timeout=p.hang_guard_wall_s)
             except concurrent.futures.TimeoutError:
                 res, hung = None, True
                 st = dataclasses.replace(st, status=dataclasses.replace(
