@@ -277,8 +277,9 @@ def test_navigator_stops_ping_ponging_between_two_waypoints():
     assert len(st.abandoned_goals) == 3
     off = dataclasses.replace(params, max_goal_abandons=10**6)
     assert run(off, 8)[1] == [0, 1] * 4  # without the rule: the loop of calibration occlusion:5004
-    # With the commitment (the default) there is no flip: the first waypoint is kept until reached.
-    st, chosen = run(NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all"), 8)
+    # With the commitment there is no flip: the first waypoint is kept until reached.
+    st, chosen = run(NavigatorParams(policy="value_map", initial_spin_decisions=0, explore_candidates="all",
+                                     selector=SelectorParams(explore_commit_radius=1.0)), 8)
     assert chosen == [0] * 8 and st.abandoned_goals == ()
 
 

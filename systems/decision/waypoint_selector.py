@@ -32,7 +32,9 @@ class SelectorParams:
     # centroid moved as it was seen. The min-max normalised values move by 0.1-0.15 between two
     # decisions from the robot's own motion (travel discount, heading prior), which beat the
     # hysteresis and sent the robot 4-6 m away from a frontier 1 m ahead. None: hysteresis only.
-    explore_commit_radius: float | None = 1.0
+    # Off by default: on calibration homes 5100-5131 it cost SPL (-0.063 [-0.128, -0.003], 2 W /
+    # 3 L) while it gained SR on occlusion rooms (BUILD_NOTES "Version 11").
+    explore_commit_radius: float | None = None
     reach_radius: float = 0.5  # m, an exploration waypoint this close counts as reached
     # m, STOP when the base is this close (horizontal) to observed target points. Those lie on the
     # target's surface, i.e. inside its footprint, so this is within success_distance (1.0 m of
