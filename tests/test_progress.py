@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import pytest
 
 from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
 from systems.decision.waypoint_selector import SelectorParams, SelectorState, approach_cells, select_waypoint
@@ -319,3 +320,66 @@ def test_a_glimpse_is_approached_then_looked_at_never_stopped_on_and_given_up_in
     st, goal, spin = navigator_step(NavigatorState(), vm=vm, favm=None, detections=[near], params=off, time=0.5,
                                     planner=PlannerStatus(status="idle"))
     assert not spin and st.selector.goal_kind == "explore"
+
+
+def test_excluded_frontiers_are_readmitted_fewest_exclusions_first_held_then_looked_at():
+    """Issue 14, calibration occlusion 5100-5199: in every wander_never_seen timeout of both
+    policies, frontiers were left but all excluded (reached without clearing, abandoned, blacklisted)
+    and the robot walked lattice points that reveal nothing. Re-admitted: the frontier excluded the
+    fewest times is chosen (not the lattice's best point), held against the values, and on arrival
+    the robot turns towards its unknown side although arrival looks are off by default. On by
+    default for the frontier policy only; the mechanism is the same for both."""
+    from systems.control.local_planner import PlannerStatus
+    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step, readmitted_frontiers
+    from systems.decision.value_map import Candidates
+
+    base = _navigator_inputs()  # robot at (1, 1); free floor [0, 6]^2, unknown outside
+    xy = np.array([[4.0, 1.0], [1.0, 5.0], [3.0, 3.0], [2.0, 2.0]])
+    front = np.array([True, True, False, False])
+
+    def vm_with(m, robot=None):
+        robot = base.robot_xy if robot is None else np.asarray(robot, float)
+        cand = Candidates(xy=xy, is_frontier=front, distance=np.linalg.norm(xy - robot, axis=1))
+        return dataclasses.replace(base, robot_xy=robot, value_map=dataclasses.replace(
+            base.value_map, candidates=cand, m_bar=np.array(m, float)))
+
+    # Frontier 0 reached twice, frontier 1 once: both excluded (reached_exclusion_radius).
+    start = NavigatorState(reached_goals=((4.0, 1.0), (4.0, 1.1), (1.0, 5.0)))
+    m = [0.9, 0.3, 1.0, 0.1]  # the lattice point (3, 3) has the best value, frontier 0 the next
+    tracking = PlannerStatus(status="tracking")
+    for policy in ("value_map", "frontier"):
+        off = NavigatorParams(policy=policy, initial_spin_decisions=0, readmit_policies=())
+        _, goal, _ = navigator_step(start, vm=vm_with(m), favm=None, detections=[], params=off, time=0.0,
+                                    planner=tracking)
+        assert not front[int(np.argmin(np.linalg.norm(xy - goal.xy, axis=1)))], policy  # the old wander
+        on = NavigatorParams(policy=policy, initial_spin_decisions=0, readmit_policies=(policy,))
+        assert on.readmit_look and not on.look.enabled
+        st, goal, _ = navigator_step(start, vm=vm_with(m), favm=None, detections=[], params=on, time=0.0,
+                                     planner=tracking)
+        assert np.allclose(goal.xy, [1.0, 5.0]), (policy, goal.xy)  # fewest exclusions, not best value
+        assert st.readmissions == 1 and st.readmit_xy == (1.0, 5.0)
+        # Held although the values now favour the other frontier by far.
+        st, goal, _ = navigator_step(st, vm=vm_with([5.0, 0.0, 1.0, 0.1]), favm=None, detections=[], params=on,
+                                     time=0.5, planner=tracking)
+        assert np.allclose(goal.xy, [1.0, 5.0]) and st.readmissions == 2, policy
+        # Reached: released, and the robot turns to look at the unknown beyond y = 6.
+        st = dataclasses.replace(st, last_robot_xy=np.array([1.0, 4.6]))  # walked there (no pose jump)
+        st, goal, spin = navigator_step(st, vm=vm_with(m, robot=(1.0, 4.8)), favm=None, detections=[], params=on,
+                                        time=1.0, planner=PlannerStatus(status="reached"))
+        assert st.readmit_xy is None and st.looks == 1 and spin != 0.0 and goal.xy is None, policy
+
+    # Defaults: the frontier baseline re-admits; the value map keeps its lattice walk (calibration).
+    assert NavigatorParams().readmit_policies == ("frontier",)
+    with pytest.raises(ValueError, match="readmit_policies"):
+        from systems.decision.navigator_system import WaypointSelectorSystem
+        WaypointSelectorSystem(NavigatorParams(readmit_policies=("nearest",)))
+    # The pure rule: nothing qualifies at the robot's own spot; a held point wins within its radius.
+    none = readmitted_frontiers(xy[:1], np.array([True]), (4.0, 1.2), reached_xy=(), abandoned_xy=(),
+                                blacklist_xy=(), radius=0.75, blacklist_radius=0.6)
+    assert not none.any()
+    held = readmitted_frontiers(xy, front, (2.0, 2.0), reached_xy=((1.0, 5.0),), abandoned_xy=(), blacklist_xy=(),
+                                radius=0.75, blacklist_radius=0.6, held_xy=(1.1, 5.0))
+    assert held.tolist() == [False, True, False, False]
+    hits = readmitted_frontiers(xy, front, (2.0, 2.0), reached_xy=((1.0, 5.0),), abandoned_xy=((4.0, 1.0),),
+                                blacklist_xy=((4.1, 1.0),), radius=0.75, blacklist_radius=0.6)
+    assert hits.tolist() == [False, True, False, False]  # 1 hit beats 2 (abandoned + blacklisted)

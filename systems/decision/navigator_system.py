@@ -356,6 +356,20 @@ class NavigatorParams:
     # waypoint, turn in place towards the unknown side of the frontiers nearby when it lies outside
     # the camera's view (systems/decision/look.py). Every policy but random.
     look: LookParams = dataclasses.field(default_factory=LookParams)
+    # Re-admission of excluded frontiers (issue 14, calibration occlusion 5100-5199: every one of
+    # the 20 `wander_never_seen` timeouts of both policies spent 65-219 decisions with frontiers
+    # left on the map but all of them excluded -- reached without clearing, abandoned twice or
+    # blacklisted -- and chose among lattice points instead). For the policies named here, when
+    # frontiers (or imagined candidates) remain and all are excluded, they are candidates again:
+    # those excluded the fewest times first (reached + abandoned + blacklisted hits), never the one
+    # the robot stands at; the one chosen is held until it is reached or blacklisted, and on arrival
+    # the robot turns towards its unknown side (look_turn, whatever look.enabled says: readmit_look).
+    # Frontier only (BUILD_NOTES "Version 12"): its lattice fallback is the argmax of all-zero
+    # values, i.e. an arbitrary point (re-admission: 9 wins / 3 losses on 200 calibration
+    # episodes), while the value map's lattice values (revisit term, landmarks, heading) make a
+    # coverage walk that re-admission loses to (3 / 8).
+    readmit_policies: tuple = ("frontier",)
+    readmit_look: bool = True
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -388,6 +402,8 @@ class NavigatorState:
     look_remaining: int = 0  # decisions left of the arrival look (systems.decision.look)
     look_sign: float = 1.0  # its turn direction (+1 counter-clockwise)
     looks: int = 0  # arrival looks started (counted in the status)
+    readmit_xy: tuple | None = None  # the re-admitted frontier being held (readmit_frontiers)
+    readmissions: int = 0  # decisions that chose among re-admitted frontiers (counted in the status)
 
     def __deepcopy__(self, memo):
         # Drake clones abstract state on every update. navigator_step is functional
@@ -420,6 +436,34 @@ class NavigatorStatus:
     glimpse_decisions: int = 0  # decisions spent chasing an unverified target glimpse
     glimpses_rejected: int = 0  # glimpses given up without a verification
     looks: int = 0  # arrival looks (turns towards a reached frontier's unknown side)
+    readmissions: int = 0  # decisions among re-admitted excluded frontiers (readmit_frontiers)
+
+
+def readmitted_frontiers(cand_xy: np.ndarray, revealing: np.ndarray, robot_xy, *, reached_xy, abandoned_xy,
+                         blacklist_xy, radius: float, blacklist_radius: float, held_xy=None,
+                         held_radius: float = 0.5) -> np.ndarray:
+    """(P,) bool: the re-admitted candidates when every revealing candidate is excluded. Revealing
+    candidates farther than ``radius`` from the robot, excluded the fewest times (hits: reached and
+    abandoned waypoints within ``radius``, blacklisted explore goals within ``blacklist_radius``);
+    only the revealing candidate nearest ``held_xy`` when one lies within ``held_radius`` of it (the
+    re-admitted frontier being held). All False when none qualifies."""
+    cand_xy = np.asarray(cand_xy, float).reshape(-1, 2)
+    ok = np.asarray(revealing, bool) & (np.linalg.norm(cand_xy - np.asarray(robot_xy, float), axis=1) > radius)
+    if not ok.any():
+        return ok
+    if held_xy is not None:
+        d = np.where(ok, np.linalg.norm(cand_xy - np.asarray(held_xy, float), axis=1), np.inf)
+        j = int(np.argmin(d))
+        if d[j] <= held_radius:
+            out = np.zeros(len(cand_xy), bool)
+            out[j] = True
+            return out
+    hits = np.zeros(len(cand_xy), int)
+    for pts, r in ((reached_xy, radius), (abandoned_xy, radius), (blacklist_xy, blacklist_radius)):
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        if len(pts):
+            hits += (np.sqrt(((cand_xy[:, None, :] - pts[None, :, :]) ** 2).sum(-1)) <= r).sum(1)
+    return ok & (hits == hits[ok].min())
 
 
 def glimpse_points(detections, rejected=(), reject_radius: float = 0.75) -> np.ndarray | None:
@@ -528,7 +572,13 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             np.linalg.norm(prev.goal_xy - vm.robot_xy) <= params.selector.reach_radius:
         st.reached_goals = (st.reached_goals + (tuple(float(v) for v in prev.goal_xy),))[-params.max_reached_goals:]
         looks = targets is None and turn_ok and params.policy != "random"
-        dyaw = look_turn(vm.occupancy, vm.robot_xy, vm.robot_yaw, params.look) if looks else 0.0
+        look_params = params.look
+        if st.readmit_xy is not None and np.linalg.norm(prev.goal_xy - np.asarray(st.readmit_xy)) <= \
+                params.selector.match_radius:
+            st.readmit_xy = None  # the held re-admitted frontier is reached
+            if params.readmit_look:
+                look_params = dataclasses.replace(look_params, enabled=True)
+        dyaw = look_turn(vm.occupancy, vm.robot_xy, vm.robot_yaw, look_params) if looks else 0.0
         if dyaw != 0.0:
             # Turn towards the unknown side of the frontier just reached (this decision and
             # look_remaining more), then decide again from what the camera saw.
@@ -548,11 +598,27 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         excluded |= n_ab >= params.max_goal_abandons
     if st.progress.blacklist and len(cand.xy):
         excluded |= blacklist_mask(st.progress, cand.xy, "explore", params.progress.blacklist_radius)
+    revealing = cand.is_frontier | cand.imagined_mask() if len(cand.xy) else np.zeros(0, bool)
+    readmit = None
+    if params.policy in params.readmit_policies and params.policy != "random" and revealing.any() and \
+            not (revealing & ~excluded).any():
+        bl = [e.xy for e in st.progress.blacklist if e.kind == "explore"]
+        readmit = readmitted_frontiers(cand.xy, revealing, vm.robot_xy, reached_xy=st.reached_goals,
+                                       abandoned_xy=st.abandoned_goals, blacklist_xy=bl,
+                                       radius=params.reached_exclusion_radius,
+                                       blacklist_radius=params.progress.blacklist_radius, held_xy=st.readmit_xy,
+                                       held_radius=params.selector.match_radius)
+        if readmit.any():
+            excluded = ~readmit
+            st.readmissions += 1
+        else:
+            readmit = None
+    if readmit is None:
+        st.readmit_xy = None
     if excluded.all():
         excluded[:] = False  # nothing left: allow revisits rather than stand still
     if params.policy == "value_map" and params.explore_candidates == "frontiers" and len(cand.xy):
         # Waypoints that can reveal something: frontiers and imagined floor behind occluders.
-        revealing = cand.is_frontier | cand.imagined_mask()
         if (revealing & ~excluded).any():
             excluded = excluded | ~revealing
     if favm is not None and favm.result is not None and params.policy == "value_map":
@@ -615,6 +681,8 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             and sel_state.goal_kind == "explore" and sel_state.goal_xy is not None
             and np.linalg.norm(sel_state.goal_xy - prev.goal_xy) > params.selector.match_radius):
         st.abandoned_goals = (st.abandoned_goals + (tuple(float(v) for v in prev.goal_xy),))[-params.max_reached_goals:]
+    if readmit is not None and sel_state.goal_kind == "explore" and sel_state.goal_xy is not None:
+        st.readmit_xy = (float(sel_state.goal_xy[0]), float(sel_state.goal_xy[1]))
     st.selector = sel_state
     st.last_decision = decision
     if decision.stop:
@@ -663,6 +731,9 @@ class WaypointSelectorSystem(LeafSystem):
         super().__init__()
         if params.policy not in POLICIES:
             raise ValueError(f"unknown policy {params.policy!r}; known: {', '.join(POLICIES)}")
+        bad = [p for p in params.readmit_policies if p not in POLICIES]
+        if bad:
+            raise ValueError(f"unknown policy in readmit_policies: {bad}; known: {', '.join(POLICIES)}")
         check_event_order(params)
         self._params = params
         self._vm = self.DeclareAbstractInputPort("value_map", AbstractValue.Make(ValueMapOutput()))
@@ -720,7 +791,7 @@ class WaypointSelectorSystem(LeafSystem):
             held_time_s=st.hold_decisions * self._params.decision_period,
             blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells,
             glimpse_decisions=st.glimpse_decisions_total, glimpses_rejected=len(st.rejected_glimpses),
-            looks=st.looks))
+            looks=st.looks, readmissions=st.readmissions))
 
 
 class CommandMux(LeafSystem):
