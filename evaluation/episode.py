@@ -60,7 +60,7 @@ class EpisodeConfig:
     seed: int = 0  # seeds the random policy, sensor noise and stochastic world models
     station: StationConfig | None = None  # None: defaults with the resolution above
     navigator: NavigatorConfig | None = None  # None: the variant's preset
-    segmenter: str = "ground_truth"  # "ground_truth" | "noisy"
+    segmenter: str = "ground_truth"  # one of EPISODE_SEGMENTERS: the renderer's labels, or NoisySegmenter at its defaults
     faults: list[str] = dataclasses.field(default_factory=list)  # fault injection, e.g. "nan_depth@5" (systems/sim/fault_injection.py)
     world_model: str = "layout"  # imagination variants only: layout | learned | oracle | noisy_oracle | none
     # imagination latency in sim time (systems/imagination/latency.py): "modelled" (the backend's figure;
@@ -82,6 +82,10 @@ class EpisodeConfig:
     # (CollisionMonitorConfig.enabled, off by default), "on" (defaults, enabled), "off", or a YAML
     # file of CollisionMonitorConfig fields (enabled unless the file says otherwise).
     collision_monitor: str = ""
+
+
+# The segmenters an episode can map with (EpisodeConfig.segmenter, scripts/evaluate.py --segmenter).
+EPISODE_SEGMENTERS = ("ground_truth", "noisy")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -244,8 +248,8 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
         if cfg.segmenter == "noisy":
             from systems.perception.segmentation import NoisySegmenter, NoisySegmenterConfig
             segmenter = NoisySegmenter(NoisySegmenterConfig(), seed=cfg.seed)
-        elif cfg.segmenter != "ground_truth":
-            raise ValueError(f"unknown segmenter {cfg.segmenter!r}")
+        elif cfg.segmenter not in EPISODE_SEGMENTERS:
+            raise ValueError(f"unknown segmenter {cfg.segmenter!r}; known: {', '.join(EPISODE_SEGMENTERS)}")
         world_model = world_model_factory = None
         if nav_cfg.use_favm and cfg.world_model_config is not None:
             from systems.imagination.world_models.registry import make_world_model

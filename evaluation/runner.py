@@ -85,6 +85,9 @@ class EpisodeSpec:
             parts.append(f"latency={latency}")
         if self.instruction_mode != "manifest":
             parts.append(f"instruction={self.instruction_mode}")
+        segmenter = dict(self.extra).get("segmenter", "ground_truth")
+        if segmenter != "ground_truth":  # issue 18: results under imperfect perception
+            parts.append(f"segmenter={segmenter}")
         return ",".join(parts)
 
     @property

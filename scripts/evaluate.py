@@ -88,13 +88,14 @@ def _split(text: str) -> list[str]:
 
 @dataclasses.dataclass(frozen=True)
 class RunOptions:
-    """The checked --variants / --world-model / --latency / --sweep / --instruction of a run."""
+    """The checked --variants / --world-model / --latency / --sweep / --instruction / --segmenter of a run."""
 
     variants: list
     world_models: list
     latencies: list
     grid: list
     modes: list
+    segmenters: list = dataclasses.field(default_factory=lambda: ["ground_truth"])
 
 
 def check_run_options(args) -> RunOptions:
@@ -139,7 +140,13 @@ def check_run_options(args) -> RunOptions:
     if bad:
         raise UsageError(f"--instruction: unknown mode(s) {', '.join(bad)}; known: {', '.join(INSTRUCTION_MODES)}")
     check_collision_monitor(getattr(args, "collision_monitor", ""))
-    return RunOptions(variants, wms, latencies, grid, list(dict.fromkeys(modes)))
+    from evaluation.episode import EPISODE_SEGMENTERS as EVAL_SEGMENTERS  # noqa: PLC0415
+
+    segs = _split(getattr(args, "segmenter", "ground_truth")) or ["ground_truth"]
+    bad = [s for s in segs if s not in EVAL_SEGMENTERS]
+    if bad:
+        raise UsageError(f"--segmenter: unknown segmenter(s) {', '.join(bad)}; known: {', '.join(EVAL_SEGMENTERS)}")
+    return RunOptions(variants, wms, latencies, grid, list(dict.fromkeys(modes)), list(dict.fromkeys(segs)))
 
 
 def build_specs(args, episodes=None) -> list[EpisodeSpec]:
@@ -164,12 +171,13 @@ def build_specs(args, episodes=None) -> list[EpisodeSpec]:
     suite = getattr(args, "suite_name", None) or args.suite
     cm = getattr(args, "collision_monitor", "") or ""  # only when given: the specs of other runs are unchanged
     specs = []
-    for ep, (v, wm, point, lat), mode in itertools.product(episodes, runs, opts.modes):
+    for ep, (v, wm, point, lat), mode, seg in itertools.product(episodes, runs, opts.modes, opts.segmenters):
         specs.append(EpisodeSpec(
             suite=suite, episode_id=ep.episode_id, scenario=ep.scenario, variant=v, world_model=wm,
             max_steps=args.max_steps, width=args.width, height=args.height, seed=args.seed,
             extra=(("color_scale", args.color_scale), ("color_mode", args.color_mode), ("latency", lat))
-            + ((("collision_monitor", cm),) if cm else ()),
+            + ((("collision_monitor", cm),) if cm else ())
+            + ((("segmenter", seg),) if seg != "ground_truth" else ()),
             start_xy=tuple(ep.start_xy), start_yaw_deg=ep.start_yaw_deg, target=ep.target,
             instruction=ep.instruction, scene_sha=ep.scene_sha, world_model_config=point,
             scenes_dir=getattr(args, "hm3d_scenes", "") if ep.scenario.startswith(HM3D_PREFIX) else "",
@@ -301,6 +309,11 @@ def make_parser() -> argparse.ArgumentParser:
                     "the ~2.5 s interpreter + pydrake start-up was +25-30 %% of the run with a fresh process per "
                     "episode, +4-7 %% with 8; a raise, crash or timeout still costs only that episode; 1: a fresh "
                     "process per episode)")
+    ap.add_argument("--segmenter", default="ground_truth", metavar="ground_truth|noisy",
+                    help="the labels the navigator maps: the renderer's ground truth (default) or the simulated "
+                         "noisy segmenter at its documented default (systems/perception/segmentation."
+                         "NoisySegmenterConfig: misses by range and size, confusions, spurious blobs); a comma list "
+                         "runs each; noisy is a condition of the run (segmenter=noisy, part of its key)")
     ap.add_argument("--collision-monitor", default="", metavar="on|off|FILE.yaml",
                     help="the collision monitor before the robot (systems/control/collision_monitor.py); default: "
                          "the navigator config's (off); results then carry collision_monitor {stops, slows, faults}")

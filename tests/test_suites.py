@@ -210,6 +210,7 @@ def test_hm3d_suite_lists_episodes_or_says_the_data_is_missing(tmp_path):
     (["--suite", "occlusion", "--seeds", "0", "--episodes", "3"], "has only 1 episodes"),
     (["--suite", "occlusion", "--seeds", "0", "--executor", "ray"], "optional dependency 'ray'"),
     (["--suite", "occlusion", "--seeds", "0", "--instruction", "whispered"], "--instruction: unknown mode"),
+    (["--suite", "occlusion", "--seeds", "0", "--segmenter", "glee"], "--segmenter: unknown segmenter(s) glee"),
 ])
 def test_cli_bad_input_exit_code_2(tmp_path, capsys, monkeypatch, argv, pattern):
     monkeypatch.setitem(sys.modules, "ray", None)  # ray is not installed (and must not be found)
@@ -275,6 +276,24 @@ def test_instruction_modes_are_conditions_and_rephrase_only_the_instruction(tmp_
     assert plain_instruction("trash_can") == "find a trash can" and plain_instruction("armchair") == "find an armchair"
     with pytest.raises(ValueError, match="unknown instruction mode"):
         instruction_for("whispered", sc)
+
+
+def test_noisy_segmenter_is_a_condition_and_reaches_the_episode_config(tmp_path):
+    from evaluation.episode import EPISODE_SEGMENTERS, EpisodeConfig
+
+    ev = load_evaluate()
+    args = ev.make_parser().parse_args(["--suite", "occlusion", "--variants", "no_imagination,full", "--out",
+                                        str(tmp_path), "--segmenter", "ground_truth,noisy"])
+    specs = ev.build_specs(args, build_manifest("occlusion", [0]).episodes)
+    keys = [s.key for s in specs]
+    assert keys == ["occlusion/occlusion_0000/no_imagination/none",  # ground truth: the key as before
+                    "occlusion/occlusion_0000/no_imagination/none[segmenter=noisy]",
+                    "occlusion/occlusion_0000/full/layout",
+                    "occlusion/occlusion_0000/full/layout[segmenter=noisy]"]
+    gt, noisy = specs[0], specs[1]
+    assert "segmenter" not in dict(gt.extra)  # a ground-truth run's spec is unchanged
+    cfg = EpisodeConfig(variant="no_imagination", **dict(noisy.extra))
+    assert cfg.segmenter == "noisy" and cfg.segmenter in EPISODE_SEGMENTERS
 
 
 def test_world_model_config_reaches_the_episode_world_model():
