@@ -148,7 +148,7 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
 
 
 def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_velocity, velocity_command=None,
-                     safety: bool = True, safety_config: SafetyConfig | None = None):
+                     safety: bool = True, safety_config: SafetyConfig | None = None, lidar_scan=None):
     """Wires station output ports (or exported inputs' sources) into the navigator's inputs.
 
     With ``velocity_command``, the command passes, in this fixed order, through the
@@ -158,7 +158,8 @@ def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_vel
     ``safety`` (default), a systems/safety.SafetyFilter (go2.yaml clamp + 0.5 s camera-frame watchdog; in feedthrough
     mode, so a fault-free simulation run is unchanged) named ``{name}_safety``, returned in
     ``nav["safety"]`` (its ``safety_status`` port counts the faults). The hardware station has
-    its own filter inside: pass ``safety=False`` there."""
+    its own filter inside: pass ``safety=False`` there. ``lidar_scan``: the station's L1 LiDAR
+    scans, for the monitor (None: the monitor has the camera only)."""
     for port in nav["rgbd_inputs"]:
         builder.Connect(rgbd, port)
     for port in nav["X_WB_inputs"]:
@@ -171,6 +172,7 @@ def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_vel
     cm_config = nav.get("collision_monitor_config")
     if cm_config is not None and cm_config.enabled:
         monitor = AddCollisionMonitor(builder, nav["go2"], cm_config, command=command, rgbd=rgbd, X_WB=X_WB,
+                                      lidar_scan=lidar_scan if cm_config.use_lidar else None,
                                       name=f"{nav['name']}_collision_monitor")
         nav["collision_monitor"] = monitor
         command = monitor.GetOutputPort("velocity_command")
@@ -200,6 +202,8 @@ def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2
                                       name="nav_collision_monitor")
         for port_name in ("rgbd", "X_WB"):
             builder.ConnectInput(port_name, monitor.GetInputPort(port_name))
+        if config.collision_monitor.use_lidar:  # optional: left unconnected, the monitor has the camera only
+            builder.ExportInput(monitor.GetInputPort("lidar_scan"), "lidar_scan")
         command = monitor.GetOutputPort("velocity_command")
         builder.ExportOutput(monitor.GetOutputPort("collision_monitor_status"), "collision_monitor_status")
     builder.ExportOutput(command, "velocity_command")

@@ -9,6 +9,8 @@ the head RGB-D camera (systems/perception/rgbd_sensor.py) and the ground-truth m
   output  rgbd               RgbdFrame (latest camera frame, at the sensor rate)
   output  X_WB               RigidTransform, base pose (in simulation: perfect odometry)
   output  base_velocity      3-vector (vx, vy, wz), body frame
+  output  lidar_scan         LidarScan (the L1 LiDAR, systems/perception/lidar.py), only with
+                             ``StationConfig.lidar.enabled`` (the collision monitor's points)
   output  gt_X_WB            simulation only: true base pose
   output  gt_events          simulation only: GroundTruthEvents
   output  gt_contact_results simulation only: the plant's ContactResults
@@ -29,6 +31,7 @@ from models.go2.params import load_go2_params
 from scenes.drake_scene import AddScene
 from scenes.geometry import Primitive, scene_primitives
 from scenes.scenario import Scenario
+from systems.perception.lidar import AddSimulatedLidar, SimulatedLidarConfig
 from systems.perception.rgbd_sensor import AddRgbdSensor, SensorConfig
 from systems.robot.go2_plant import AddGo2, SetGo2Pose
 from systems.sim.sim_monitors import AddGroundTruthMonitor, MonitorConfig
@@ -41,6 +44,7 @@ class StationConfig:
     discrete_contact_approximation: str = "sap"  # SAP; TAMSI is deprecated (systems/robot/go2_plant.py)
     penetration_allowance: float = 0.001  # m, sets the point-contact stiffness
     sensor: SensorConfig = dataclasses.field(default_factory=SensorConfig)  # head RGB-D camera
+    lidar: SimulatedLidarConfig = dataclasses.field(default_factory=SimulatedLidarConfig)  # the L1 LiDAR (off: not built)
     monitor: MonitorConfig = dataclasses.field(default_factory=MonitorConfig)  # gt_events
     go2_params_file: str = ""  # go2.yaml to load; "" = models/go2/go2.yaml
     meshcat_publish_period: float = 0.05  # s, Meshcat visualisation rate (when meshcat is given)
@@ -87,6 +91,11 @@ def MakeNavigationStation(scenario: Scenario, hardware: bool = False,
                                math.radians(scenario.start.yaw_deg))
 
     sensor = AddRgbdSensor(builder, scene_graph, plant, params, config.sensor)
+    lidar = None
+    if config.lidar.enabled:
+        lidar_cfg = dataclasses.replace(config.lidar, renderer_name=config.sensor.renderer_name)
+        lidar = AddSimulatedLidar(builder, scene_graph, plant, params.lidar, lidar_cfg,
+                                  X_WB=go2.base_state.GetOutputPort("X_WB"))
     monitor = AddGroundTruthMonitor(builder, plant, go2.base_state.GetOutputPort("X_WB"),
                                     scenario=scenario, scene=scene, config=config.monitor)
 
@@ -100,6 +109,8 @@ def MakeNavigationStation(scenario: Scenario, hardware: bool = False,
     builder.ExportOutput(sensor.packer.GetOutputPort("rgbd"), "rgbd")
     builder.ExportOutput(go2.base_state.GetOutputPort("X_WB"), "X_WB")
     builder.ExportOutput(go2.base_state.GetOutputPort("base_velocity"), "base_velocity")
+    if lidar is not None:
+        builder.ExportOutput(lidar.GetOutputPort("lidar_scan"), "lidar_scan")
     builder.ExportOutput(go2.base_state.GetOutputPort("X_WB"), "gt_X_WB")
     builder.ExportOutput(monitor.GetOutputPort("gt_events"), "gt_events")
     builder.ExportOutput(plant.get_contact_results_output_port(), "gt_contact_results")

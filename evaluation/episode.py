@@ -220,6 +220,12 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
     station_cfg = cfg.station or StationConfig(sensor=SensorConfig(width=cfg.width, height=cfg.height,
                                                                    color_scale=cfg.color_scale,
                                                                    color_mode=cfg.color_mode))
+    cm_cfg = (collision_monitor_config_of(cfg.collision_monitor) if cfg.collision_monitor
+              else cfg.navigator.collision_monitor if cfg.navigator is not None else None)
+    if cm_cfg is not None and cm_cfg.enabled and cm_cfg.use_lidar and not station_cfg.lidar.enabled:
+        # The monitor's L1 LiDAR (systems/perception/lidar.py): built only for it (a run without the
+        # monitor renders exactly as before).
+        station_cfg = dataclasses.replace(station_cfg, lidar=dataclasses.replace(station_cfg.lidar, enabled=True))
     if record and meshcat is None:
         from diagrams.meshcat_viz import MakeLocalMeshcat
         meshcat = MakeLocalMeshcat()
@@ -270,8 +276,9 @@ def _run(scene, cfg, out, wall0, meshcat, record, realtime_rate, connect=Connect
             builder.Connect(pose_port, pose_inj.GetInputPort("X_WB_in"))
             rgbd_port, pose_port = frame_inj.GetOutputPort("rgbd"), pose_inj.GetOutputPort("X_WB")
             out["injected_faults"] = list(cfg.faults)
+        lidar_port = station.GetOutputPort("lidar_scan") if station.HasOutputPort("lidar_scan") else None
         connect(builder, nav, rgbd=rgbd_port, X_WB=pose_port, base_velocity=station.GetOutputPort("base_velocity"),
-                         velocity_command=station.GetInputPort("velocity_command"))
+                velocity_command=station.GetInputPort("velocity_command"), lidar_scan=lidar_port)
         if nav_cfg.use_favm:
             wm = nav["world_model"]
             out["world_model"] = getattr(wm, "name", cfg.world_model)
@@ -413,7 +420,9 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     if "collision_monitor" in nav:  # issue 17 item 1: every intervention of the last check before the robot
         cm = nav["collision_monitor"]
         cms = cm.GetOutputPort("collision_monitor_status").Eval(cm.GetMyContextFromRoot(context))
-        out["collision_monitor"] = dict(enabled=True, mode=cm.config.mode, **cms.counts())
+        out["collision_monitor"] = dict(enabled=True, mode=cm.config.mode,
+                                        lidar=bool(cm.GetInputPort("lidar_scan").HasValue(cm.GetMyContextFromRoot(context))),
+                                        **cms.counts())
     if "imagination" in nav:
         ist = nav["imagination"].GetOutputPort("imagination_status").Eval(nav["imagination"].GetMyContextFromRoot(context))
         out["triggers"] = ist.triggers

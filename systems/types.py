@@ -13,6 +13,22 @@ from systems.gaussians import Gaussians
 
 
 @dataclasses.dataclass(kw_only=True)
+class LidarScan:
+    """One range scan as points in the base frame B at its capture (B on the floor, x forward,
+    z up): the Go2's L1 LiDAR (systems/perception/lidar.py in simulation, systems/robot/go2_lidar.py
+    on the robot). Consumed by the collision monitor."""
+
+    points_B: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3), np.float32))  # (N, 3) m
+    X_WB: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(4))  # odometry pose at capture
+    timestamp: float = -1.0  # s; < 0 means "no scan yet"
+    source: str = "none"  # "sim_vtk" | "go2_utlidar" | "none"
+
+    @property
+    def valid(self) -> bool:
+        return self.timestamp >= 0
+
+
+@dataclasses.dataclass(kw_only=True)
 class RgbdFrame:
     """One aligned RGB-D(+labels) observation."""
 

@@ -29,3 +29,11 @@ camera:
   hfov_deg: 69.0
   depth_min: 0.2         # m
   depth_max: 5.0         # m
+lidar:                   # the 4D LiDAR L1 (hemispherical, 360 x 90 deg); mount and tilt are a modelling choice
+  x: 0.29                # m, the front face of the head
+  y: 0.0
+  z: 0.28                # m above the floor (the chin)
+  axis_pitch_deg: 0.0    # hemisphere axis: forward, tilted down by this
+  range_min: 0.05        # m
+  range_max: 5.0         # m kept (the L1 reaches 30 m)
+  rate_hz: 10.0          # scans per second (the L1: ~11 Hz)

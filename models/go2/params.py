@@ -71,6 +71,30 @@ class CameraMount:
 
 
 @dataclasses.dataclass(kw_only=True)
+class LidarMount:
+    """The Go2's 4D LiDAR L1 (standard on every Go2): a hemispherical scanner at the front of the
+    head, "360 deg x 90 deg" (Unitree), i.e. every direction within 90 deg of its axis. Unitree does
+    not publish the mount pose or the axis tilt: the values are a modelling choice (BUILD_NOTES
+    "Collision monitor: the L1 LiDAR"). Its frame L has the base frame's axes (x forward, z up)."""
+
+    x: float = 0.29  # m, forward of the base centre (the front face of the head, go2.sdf "head" ends at 0.285)
+    y: float = 0.0  # m
+    z: float = 0.28  # m above the floor (the chin, below the head camera's 0.45)
+    axis_pitch_deg: float = 0.0  # the hemisphere's axis: forward, tilted down by this (0 = level)
+    range_min: float = 0.05  # m (the L1's published minimum)
+    range_max: float = 5.0  # m kept (the L1 reaches 30 m; the collision monitor keeps 3 m)
+    rate_hz: float = 10.0  # scans per second (the L1: ~11 Hz)
+
+    def p_BL(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.z])
+
+    def axis_B(self) -> np.ndarray:
+        """Unit vector of the hemisphere's axis in B."""
+        p = math.radians(self.axis_pitch_deg)
+        return np.array([math.cos(p), 0.0, -math.sin(p)])
+
+
+@dataclasses.dataclass(kw_only=True)
 class Footprint:
     """The Go2's horizontal footprint: the collision box of go2.sdf (centred on the base frame B,
     x forward). The one definition of the robot's size; every user derives its radius from it
@@ -114,6 +138,7 @@ class Go2Params:
     navigation_speed: float = 0.5  # m/s cap used by the navigator
     response_time_constant: float = 0.1  # s, first-order velocity tracking
     camera: CameraMount = dataclasses.field(default_factory=CameraMount)
+    lidar: LidarMount = dataclasses.field(default_factory=LidarMount)
 
     @property
     def planning_radius(self) -> float:

@@ -27,6 +27,12 @@ raw sensor points and stops or slows the command. Here:
   **Time to collision** (``mode: ttc``): with t_c the first time the box grown by ``stop_margin``
   meets a point at the full command, the twist is scaled by s = t_c / ``ttc_s`` (so the contact is
   never nearer than ``ttc_s`` ahead); SLOW when s < 1, STOP when s < ``min_scale``.
+- **LiDAR points** (issue 17; the ``lidar_scan`` input, when connected): the Go2's L1 scans
+  (systems/perception/lidar.py in simulation, systems/robot/go2_lidar.py on the robot; points in the
+  base frame at capture, with the odometry) go into the same memory through the same height and
+  range filters. The L1 at the front of the head sees the box's front corners and low things in
+  front that the camera misses; a scan port that stops delivering (no scan for
+  ``scan_timeout_s``) is a ``stale_scan`` fault.
 - **Depth faults** slow the robot (``fault_slow_factor``) and count a fault onset: ``dropout``
   (among the sampled pixels whose ray must meet the floor within ``depth_max``, more than
   ``dropout_fraction`` are NaN / 0: a blinded camera, or something closer than the camera's minimum
@@ -67,11 +73,11 @@ from pydrake.systems.framework import BasicVector, Context, DiagramBuilder, Leaf
 
 from models.go2.params import Footprint, Go2Limits, Go2Params
 from systems.control.tracking import rollout_poses
-from systems.types import RgbdFrame
+from systems.types import LidarScan, RgbdFrame
 
 CLEAR, SLOW, STOP = "clear", "slow", "stop"
-DROPOUT, STALE_FRAME, ODOMETRY = "dropout", "stale_frame", "odometry"
-FAULT_KINDS = (DROPOUT, STALE_FRAME, ODOMETRY)
+DROPOUT, STALE_FRAME, ODOMETRY, STALE_SCAN = "dropout", "stale_frame", "odometry", "stale_scan"
+FAULT_KINDS = (DROPOUT, STALE_FRAME, ODOMETRY, STALE_SCAN)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -106,6 +112,9 @@ class CollisionMonitorConfig:
     frame_timeout_s: float = 0.35  # s, no new frame for this long: stale (the SafetyFilter stops at 0.5 s)
     fault_slow_factor: float = 0.4  # the twist is scaled by this while a fault lasts
     max_odometry_jump: float = 0.3  # m (and rad), a larger odometry change in one tick is a fault
+    # LiDAR scans (the lidar_scan input; used whenever it is connected)
+    use_lidar: bool = True  # the simulated station builds its L1 LiDAR for the monitor (StationConfig.lidar)
+    scan_timeout_s: float = 0.35  # s, no new scan for this long while connected: a stale_scan fault
     # Unseen space (the camera's blind sectors: beside and behind the body, below the view when
     # close): "none" = ignored (Nav2's behaviour: only seen points count); "slow" / "stop" = the
     # action when the box swept over stop_horizon_s would enter floor cells that no frame has shown
@@ -140,6 +149,7 @@ class PointMemory:
     seen_at: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0))  # (N,) s, when each was seen
     X_WM: tuple = (0.0, 0.0, 0.0)  # planar (x, y, yaw) of M in W (the odometry frame)
     frame_time: float = -1.0  # timestamp of the newest frame taken in (< 0: none)
+    scan_time: float = -1.0  # timestamp of the newest LiDAR scan taken in (< 0: none)
     dropout: bool = False  # that frame was a dropout
     # Seen floor (unseen_action != "none"): sorted int64 keys of free_resolution cells in the
     # odometry frame W where a frame showed floor or the body stood, and when.
@@ -176,6 +186,7 @@ class MonitorStatus:
     stop_ticks: int = 0
     slow_ticks: int = 0
     ticks: int = 0
+    scans: int = 0  # LiDAR scans taken in
 
     def __deepcopy__(self, memo):
         return self
@@ -185,7 +196,7 @@ class MonitorStatus:
         return {"stops": int(self.stops), "slows": int(self.slows), "faults": int(sum(self.faults.values())),
                 "fault_kinds": {k: int(v) for k, v in self.faults.items() if v},
                 "reasons": {k: int(v) for k, v in self.reasons.items() if v},
-                "stop_ticks": int(self.stop_ticks), "slow_ticks": int(self.slow_ticks)}
+                "stop_ticks": int(self.stop_ticks), "slow_ticks": int(self.slow_ticks), "scans": int(self.scans)}
 
 
 # ------------------------------------------------------------------------------------------
@@ -274,6 +285,27 @@ def update_memory(memory: PointMemory, frame: RgbdFrame, X_WM: tuple, *, body_he
     now = float(frame.timestamp)
     floor = [] if config.unseen_action != "none" else None
     new_P, dropout = frame_points_M(frame, X_WM, body_height, config, floor)
+    P, T = merge_points(memory, new_P, now, X_WM, config)
+    free_keys, free_t = memory.free_keys, memory.free_seen_at
+    if floor is not None:
+        body = box_cells_world(X_WM, footprint, config.free_resolution)  # the body stands on it
+        keys = cell_keys(np.concatenate(floor + [body]), config.free_resolution)
+        keep = now - free_t <= config.memory_time_s
+        keys = np.concatenate([keys, free_keys[keep]])
+        times = np.concatenate([np.full(len(keys) - int(keep.sum()), now), free_t[keep]])
+        free_keys, first = np.unique(keys, return_index=True)  # sorted; the newest time per cell
+        free_t = times[first]
+    return PointMemory(points_M=P, seen_at=T, X_WM=tuple(float(v) for v in X_WM), frame_time=now,
+                       scan_time=memory.scan_time, dropout=dropout > config.dropout_fraction,
+                       free_keys=free_keys, free_seen_at=free_t)
+
+
+def merge_points(memory: PointMemory, new_P: np.ndarray, now: float, X_WM: tuple,
+                 config: CollisionMonitorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N, 2) in the new frame M at odometry ``X_WM``, seen_at (N,)): the memory's points
+    re-expressed in M, those older than memory_time_s (at ``now``) or farther than memory_radius
+    dropped, the new points (already in M, seen at ``now``) added, one per memory_resolution cell
+    (the newest)."""
     old_P = memory.points_M
     old_t = memory.seen_at
     if len(old_P) and all(math.isfinite(v) for v in memory.X_WM):
@@ -290,17 +322,33 @@ def update_memory(memory: PointMemory, frame: RgbdFrame, X_WM: tuple, *, body_he
         key = cells[:, 0] * 1_000_003 + cells[:, 1]
         _, first = np.unique(key, return_index=True)  # the first occurrence: the newest (new points lead)
         P, T = P[first], T[first]
-    free_keys, free_t = memory.free_keys, memory.free_seen_at
-    if floor is not None:
-        body = box_cells_world(X_WM, footprint, config.free_resolution)  # the body stands on it
-        keys = cell_keys(np.concatenate(floor + [body]), config.free_resolution)
-        keep = now - free_t <= config.memory_time_s
-        keys = np.concatenate([keys, free_keys[keep]])
-        times = np.concatenate([np.full(len(keys) - int(keep.sum()), now), free_t[keep]])
-        free_keys, first = np.unique(keys, return_index=True)  # sorted; the newest time per cell
-        free_t = times[first]
-    return PointMemory(points_M=P, seen_at=T, X_WM=tuple(float(v) for v in X_WM), frame_time=now,
-                       dropout=dropout > config.dropout_fraction, free_keys=free_keys, free_seen_at=free_t)
+    return P, T
+
+
+def scan_points_M(scan: LidarScan, body_height: float, config: CollisionMonitorConfig) -> tuple[np.ndarray, tuple]:
+    """(points (N, 2) of the scan in its own base frame M (the base at capture), X_WM): the points
+    between floor_clearance and the body height (+ height_margin), within max_range of the base
+    centre; no points (and NaN X_WM) for a malformed scan."""
+    X_WM = planar(scan.X_WB)
+    P = np.asarray(scan.points_B, float)
+    if P.ndim != 2 or P.shape[1] != 3 or not all(math.isfinite(v) for v in X_WM):
+        return np.zeros((0, 2)), (math.nan,) * 3
+    with np.errstate(invalid="ignore"):
+        keep = np.all(np.isfinite(P), axis=1) & (P[:, 2] >= config.floor_clearance)
+        keep &= P[:, 2] <= body_height + config.height_margin
+        keep &= P[:, 0] ** 2 + P[:, 1] ** 2 <= config.max_range ** 2
+    return P[keep, :2], X_WM
+
+
+def update_memory_scan(memory: PointMemory, scan: LidarScan, *, body_height: float,
+                       config: CollisionMonitorConfig) -> PointMemory:
+    """The memory after a LiDAR scan: its frame M becomes the base at the scan's capture."""
+    new_P, X_WM = scan_points_M(scan, body_height, config)
+    now = float(scan.timestamp)
+    if not all(math.isfinite(v) for v in X_WM):
+        return dataclasses.replace(memory, scan_time=now)
+    P, T = merge_points(memory, new_P, now, X_WM, config)
+    return dataclasses.replace(memory, points_M=P, seen_at=T, X_WM=tuple(float(v) for v in X_WM), scan_time=now)
 
 
 def cell_keys(xy: np.ndarray, resolution: float) -> np.ndarray:
@@ -446,8 +494,10 @@ def current_points(memory: PointMemory, pose: tuple) -> np.ndarray:
 
 
 def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, frame: RgbdFrame | None,
-                   params: Go2Params, X_BC: np.ndarray, config: CollisionMonitorConfig) -> MonitorStatus:
-    """One tick: memory (new frame in; current pose), fault, decision, counts."""
+                   params: Go2Params, X_BC: np.ndarray, config: CollisionMonitorConfig,
+                   scan: LidarScan | None = None) -> MonitorStatus:
+    """One tick: memory (new frame and scan in; current pose), fault, decision, counts. ``scan``:
+    the latest LiDAR scan when the monitor has one connected (None: camera only)."""
     memory = status.memory
     fault = ""
     pose_ok = all(math.isfinite(x) for x in pose)
@@ -459,7 +509,7 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
         if jump > config.max_odometry_jump or turn > config.max_odometry_jump:
             fault = ODOMETRY
     if fault == ODOMETRY:
-        memory = PointMemory(frame_time=memory.frame_time, dropout=memory.dropout)  # cleared
+        memory = PointMemory(frame_time=memory.frame_time, scan_time=memory.scan_time, dropout=memory.dropout)  # cleared
     if frame is not None and frame.timestamp >= 0 and frame.timestamp > memory.frame_time:
         # M = the base under the camera at capture: X_WM = X_WC X_BC^-1 (planar).
         try:
@@ -471,12 +521,18 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
                                    footprint=params.footprint)
         else:
             memory = dataclasses.replace(memory, frame_time=float(frame.timestamp), dropout=True)
+    scans = status.scans
+    if scan is not None and scan.timestamp >= 0 and scan.timestamp > memory.scan_time:
+        memory = update_memory_scan(memory, scan, body_height=params.body_height, config=config)
+        scans += 1
     if not fault:
         frame_time = memory.frame_time if memory.frame_time >= 0 else 0.0  # no frame yet: as old as the run
         if now - frame_time > config.frame_timeout_s:
             fault = STALE_FRAME
         elif memory.dropout:
             fault = DROPOUT
+        elif scan is not None and now - (memory.scan_time if memory.scan_time >= 0 else 0.0) > config.scan_timeout_s:
+            fault = STALE_SCAN
     points = current_points(memory, pose) if pose_ok else np.zeros((0, 2))
     decision = decide(points, command, footprint=params.footprint, limits=params.limits, config=config, fault=fault,
                       memory=memory, pose=pose if pose_ok else None)
@@ -496,7 +552,7 @@ def monitor_update(status: MonitorStatus, *, command, now: float, pose: tuple, f
         stops=status.stops + int(decision.action == STOP and prev != STOP),
         slows=status.slows + int(collision_slow and not prev_collision_slow),
         faults=faults, reasons=reasons, stop_ticks=status.stop_ticks + int(decision.action == STOP),
-        slow_ticks=status.slow_ticks + int(decision.action == SLOW), ticks=status.ticks + 1)
+        slow_ticks=status.slow_ticks + int(decision.action == SLOW), ticks=status.ticks + 1, scans=scans)
 
 
 # ------------------------------------------------------------------------------------------
@@ -509,6 +565,7 @@ class CollisionMonitor(LeafSystem):
       velocity_command_in (3-vector): the commanded body twist (vx, vy, wz).
       rgbd (RgbdFrame): the station's camera frames (depth, K, X_WC, timestamp).
       X_WB (RigidTransform): the base pose (odometry).
+      lidar_scan (LidarScan): optional, the L1 LiDAR's scans; left unconnected, the camera only.
     Output ports:
       velocity_command (3-vector): the command sent on: the current input, scaled by the decision
         (the tick's decision when the input is the command it judged; otherwise judged now, against
@@ -525,6 +582,7 @@ class CollisionMonitor(LeafSystem):
         self._command = self.DeclareVectorInputPort("velocity_command_in", 3)
         self._rgbd = self.DeclareAbstractInputPort("rgbd", AbstractValue.Make(RgbdFrame()))
         self._X_WB = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        self._scan = self.DeclareAbstractInputPort("lidar_scan", AbstractValue.Make(LidarScan()))
         self._status = self.DeclareAbstractState(AbstractValue.Make(MonitorStatus()))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(self._config.period, 0.0, self._update)
@@ -542,9 +600,10 @@ class CollisionMonitor(LeafSystem):
         command = self._command.Eval(context) if self._command.HasValue(context) else np.zeros(3)
         pose = planar(self._X_WB.Eval(context)) if self._X_WB.HasValue(context) else (math.nan,) * 3
         frame = self._rgbd.Eval(context) if self._rgbd.HasValue(context) else None
+        scan = self._scan.Eval(context) if self._scan.HasValue(context) else None
         old = context.get_abstract_state(self._status).get_value()
         new = monitor_update(old, command=command, now=context.get_time(), pose=pose, frame=frame,
-                             params=self._params, X_BC=self._X_BC, config=self._config)
+                             params=self._params, X_BC=self._X_BC, config=self._config, scan=scan)
         state.get_mutable_abstract_state(self._status).set_value(new)
 
     def _calc_command(self, context: Context, output: BasicVector) -> None:
@@ -568,11 +627,13 @@ class CollisionMonitor(LeafSystem):
 
 def AddCollisionMonitor(builder: DiagramBuilder, params: Go2Params, config: CollisionMonitorConfig | None = None, *,
                         command: OutputPort | None = None, rgbd: OutputPort | None = None,
-                        X_WB: OutputPort | None = None, name: str = "collision_monitor") -> CollisionMonitor:
+                        X_WB: OutputPort | None = None, lidar_scan: OutputPort | None = None,
+                        name: str = "collision_monitor") -> CollisionMonitor:
     """Adds a CollisionMonitor, connects the given sources, returns it (its ``velocity_command``
     goes on to the SafetyFilter / the robot)."""
     dut = builder.AddNamedSystem(name, CollisionMonitor(params, config))
-    for port, source in (("velocity_command_in", command), ("rgbd", rgbd), ("X_WB", X_WB)):
+    for port, source in (("velocity_command_in", command), ("rgbd", rgbd), ("X_WB", X_WB),
+                         ("lidar_scan", lidar_scan)):
         if source is not None:
             builder.Connect(source, dut.GetInputPort(port))
     return dut
