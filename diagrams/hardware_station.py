@@ -5,6 +5,8 @@ station's port names (minus the simulation-only gt_* ports), STYLE.md section 3.
   output  rgbd               RgbdFrame (RealSenseSource: pyrealsense2, aligned depth-to-colour)
   output  X_WB               RigidTransform, from the sport-mode state (odometry mapped into W)
   output  base_velocity      3-vector (vx, vy, wz), body frame
+  output  lidar_scan         LidarScan (systems/robot/go2_lidar.Go2LidarSource: the L1's PointCloud2),
+                             only with ``HardwareStationConfig.lidar.enabled`` (the collision monitor's)
 
 Inside (reach them with GetSubsystemByName): "safety" (systems/safety.SafetyFilter, its
 ``safety_status`` port: the watchdog's faults), "go2" (systems/go2_sdk.Go2Interface, its
@@ -33,6 +35,7 @@ from scenes.scenario import Scenario
 from systems.control.safety import SafetyConfig, SafetyFilter
 from systems.perception.async_segmentation import AsyncSegmentation
 from systems.perception.segmenters import SegmenterSpec, make_segmenter_from_spec
+from systems.robot.go2_lidar import Go2LidarConfig, Go2LidarLink, Go2LidarSource
 from systems.robot.go2_sdk import Go2Interface, Go2Link, Go2SdkConfig, init_dds
 from systems.robot.realsense_source import RealSenseConfig, RealSenseSource, make_camera
 
@@ -45,6 +48,7 @@ class HardwareStationConfig:
     go2_params_file: str = ""  # go2.yaml to load; "" = models/go2/go2.yaml
     odom_at_start: bool = True  # the odometry origin is the scenario's start pose (world_from_odom)
     segmenter: SegmenterSpec = dataclasses.field(default_factory=SegmenterSpec)  # label source; kind "none" = the camera's labels
+    lidar: Go2LidarConfig = dataclasses.field(default_factory=Go2LidarConfig)  # the L1's cloud (off: not subscribed)
 
 
 # AsyncImagination mode on the robot: non-blocking (the job runs off the Drake loop, by job id).
@@ -62,9 +66,9 @@ def hardware_navigator_config(config: NavigatorConfig) -> NavigatorConfig:
 
 def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None = None,
                         *, link: Go2Link | None = None, camera=None, segmenter=None,
-                        segmenter_executor=None) -> Diagram:
+                        segmenter_executor=None, lidar_link: Go2LidarLink | None = None) -> Diagram:
     """Builds the hardware station. ``link`` / ``camera`` / ``segmenter`` (else from
-    ``config.segmenter``) / ``segmenter_executor`` may be injected (tests)."""
+    ``config.segmenter``) / ``segmenter_executor`` / ``lidar_link`` may be injected (tests)."""
     config = config or HardwareStationConfig()
     params = load_go2_params(config.go2_params_file) if config.go2_params_file else load_go2_params()
     go2_cfg = config.go2
@@ -95,6 +99,14 @@ def MakeHardwareStation(scenario: Scenario, config: HardwareStationConfig | None
     builder.ExportOutput(rgbd, "rgbd")
     builder.ExportOutput(go2.GetOutputPort("X_WB"), "X_WB")
     builder.ExportOutput(go2.GetOutputPort("base_velocity"), "base_velocity")
+    if config.lidar.enabled or lidar_link is not None:
+        lidar_cfg = dataclasses.replace(config.lidar, world_from_odom=go2_cfg.world_from_odom)
+        if lidar_link is None:
+            init_dds(go2_cfg.domain_id, go2_cfg.interface, go2_cfg.allow_multicast)
+            lidar_link = Go2LidarLink(lidar_cfg)
+        lidar = builder.AddNamedSystem("lidar", Go2LidarSource(lidar_link, lidar_cfg, params.lidar))
+        builder.Connect(go2.GetOutputPort("X_WB"), lidar.GetInputPort("X_WB"))
+        builder.ExportOutput(lidar.GetOutputPort("lidar_scan"), "lidar_scan")
     diagram = builder.Build()
     diagram.set_name("navigation_station_hardware")
     return diagram

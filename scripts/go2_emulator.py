@@ -158,6 +158,8 @@ def main(argv=None) -> int:
     ap.add_argument("--realtime", type=float, default=1.0, help="real-time rate (1 = the robot)")
     ap.add_argument("--duration", type=float, default=0.0, help="stop after this many sim seconds (0 = run)")
     ap.add_argument("--no-labels", action="store_true", help="do not ship the ground-truth label image")
+    ap.add_argument("--lidar", action="store_true", help="also publish the simulated L1 LiDAR's cloud (PointCloud2 in "
+                    "the odometry frame on rt/utlidar/cloud_deskewed, systems/robot/go2_lidar.py)")
     ap.add_argument("--quiet", action="store_true")
     ap.add_argument("--gt-out", default="", help="append the ground-truth trajectory here (JSON lines)")
     ap.add_argument("--gt-period", type=float, default=0.1, help="ground-truth sample period (sim s)")
@@ -176,7 +178,10 @@ def main(argv=None) -> int:
     from systems.robot.realsense_source import FRAME_TOPIC, encode_frame, frame_msg_type
     from systems.perception.rgbd_sensor import SensorConfig
 
-    station = MakeNavigationStation(scenario, config=StationConfig(sensor=SensorConfig(width=w, height=h)))
+    from systems.perception.lidar import SimulatedLidarConfig
+
+    station = MakeNavigationStation(scenario, config=StationConfig(sensor=SensorConfig(width=w, height=h),
+                                                                   lidar=SimulatedLidarConfig(enabled=args.lidar)))
     context = station.CreateDefaultContext()
     SetStartPose(station, context, scenario)
     X_WO = planar_X(*scenario.start.xy, math.radians(scenario.start.yaw_deg))
@@ -206,6 +211,16 @@ def main(argv=None) -> int:
     state_pub.Init()
     frame_pub = ChannelPublisher(FRAME_TOPIC, frame_msg_type())
     frame_pub.Init()
+    lidar_pub = None
+    if args.lidar:
+        from unitree_sdk2py.idl.sensor_msgs.msg.dds_ import PointCloud2_
+
+        from systems.robot.go2_lidar import LIDAR_TOPIC, encode_pointcloud2
+        lidar_pub = ChannelPublisher(LIDAR_TOPIC, PointCloud2_)
+        lidar_pub.Init()
+    last_scan_t = -1.0
+    scans = 0
+    X_OW = np.linalg.inv(X_WO)
 
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -252,11 +267,19 @@ def main(argv=None) -> int:
             last_frame_t = frame.timestamp
             frames += 1
             frame_pub.Write(encode_frame(frame, frames, with_labels=not args.no_labels))
+        if lidar_pub is not None:
+            scan = station.GetOutputPort("lidar_scan").Eval(context)
+            if scan.valid and scan.timestamp != last_scan_t:  # into the odometry frame, as the Go2 deskews it
+                last_scan_t = scan.timestamp
+                scans += 1
+                X_OB = X_OW @ np.asarray(scan.X_WB, float)
+                P_O = np.asarray(scan.points_B, float) @ X_OB[:3, :3].T + X_OB[:3, 3]
+                lidar_pub.Write(encode_pointcloud2(P_O, frame_id="odom", stamp_s=scan.timestamp))
         if not args.quiet and time.monotonic() - t_print > 1.0:
             t_print = time.monotonic()
             print(json.dumps(dict(t=round(now, 2), xy=[round(float(x), 3) for x in X_WB[:2, 3]],
                                   frames=frames, counts=sport.counts, move_timeouts=sport.timeouts)), flush=True)
-    final = dict(final=True, t=round(context.get_time(), 2), frames=frames, counts=sport.counts,
+    final = dict(final=True, t=round(context.get_time(), 2), frames=frames, scans=scans, counts=sport.counts,
                  move_timeouts=sport.timeouts)
     if gt_file is not None:
         gt_sample(context.get_time(), station.GetOutputPort("X_WB").Eval(context).GetAsMatrix4())

@@ -62,11 +62,13 @@ PATH_SAMPLE_S = 0.1  # sub-step (the emulator's ground truth is sampled at this 
 DEFAULT_SCENARIO = str(ROOT / "scenes/builtin/cat_behind_sofa.yaml")
 
 
-def start_emulator(scenario: str, domain: int, gt_path: str, resolution: str, log_path: str) -> subprocess.Popen:
+def start_emulator(scenario: str, domain: int, gt_path: str, resolution: str, log_path: str,
+                   lidar: bool = False) -> subprocess.Popen:
     log = open(log_path, "a")
     return subprocess.Popen([sys.executable, str(ROOT / "scripts/go2_emulator.py"), "--scenario", scenario,
                              "--domain", str(domain), "--resolution", resolution, "--gt-out", gt_path,
-                             "--resume-from", gt_path], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+                             "--resume-from", gt_path] + (["--lidar"] if lidar else []),
+                            cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
 
 
 class LinkMonitor(threading.Thread):
@@ -155,6 +157,7 @@ def run_hardware_episode(args) -> dict:
     from scenes.scenario import load_scenario
     from models.go2.params import load_go2_params
     from systems.robot.go2_sdk import Go2SdkConfig, init_dds
+    from systems.robot.go2_lidar import Go2LidarConfig
 
     wall0 = time.perf_counter()
     scenario = load_scenario(args.scenario)
@@ -170,10 +173,12 @@ def run_hardware_episode(args) -> dict:
                outcome="error", message="", gt_log=gt_path, emulator_log=emu_log)
 
     init_dds(args.domain, "lo")
-    emu = start_emulator(args.scenario, args.domain, gt_path, args.resolution, emu_log)
+    emu = start_emulator(args.scenario, args.domain, gt_path, args.resolution, emu_log,
+                             lidar=getattr(args, "lidar", False))
     station = recorder = seg_server = None
     try:
-        cfg = HardwareStationConfig(go2=Go2SdkConfig(domain_id=args.domain))
+        cfg = HardwareStationConfig(go2=Go2SdkConfig(domain_id=args.domain),
+                                    lidar=Go2LidarConfig(enabled=getattr(args, "lidar", False)))
         if getattr(args, "segmenter", "none") == "remote":
             cfg.segmenter, seg_server = remote_segmenter_spec(getattr(args, "segmenter_url", ""))
         builder = DiagramBuilder()
@@ -189,7 +194,8 @@ def run_hardware_episode(args) -> dict:
         ConnectNavigator(builder, nav, rgbd=station.GetOutputPort("rgbd"), X_WB=station.GetOutputPort("X_WB"),
                          base_velocity=station.GetOutputPort("base_velocity"),
                          velocity_command=station.GetInputPort("velocity_command"),
-                         safety=False)  # the hardware station has its SafetyFilter inside
+                         safety=False,  # the hardware station has its SafetyFilter inside
+                         lidar_scan=station.GetOutputPort("lidar_scan") if station.HasOutputPort("lidar_scan") else None)
         if args.record_data:
             from systems.robot.recording import AddEpisodeRecorder
             recorder = AddEpisodeRecorder(
@@ -242,7 +248,8 @@ def run_hardware_episode(args) -> dict:
                     out["killed_at_sim_s"] = round(t_next, 2)
                 if t_kill is not None and t_restart is None and args.restart_after is not None \
                         and time.monotonic() - t_kill >= args.restart_after:
-                    emu = start_emulator(args.scenario, args.domain, gt_path, args.resolution, emu_log)
+                    emu = start_emulator(args.scenario, args.domain, gt_path, args.resolution, emu_log,
+                             lidar=getattr(args, "lidar", False))
                     t_restart = time.monotonic()
                     out["restarted_at_sim_s"] = round(context.get_time(), 2)
                 if t_kill is not None and safety_trip_wall is None:
@@ -270,6 +277,9 @@ def run_hardware_episode(args) -> dict:
         if station.HasSubsystemNamed("segmentation"):
             stage = station.GetSubsystemByName("segmentation")
             seg_status = stage.GetOutputPort("segmentation_status").Eval(stage.GetMyContextFromRoot(context))
+        if station.HasSubsystemNamed("lidar"):  # the L1's clouds over DDS (--lidar)
+            ls = station.GetSubsystemByName("lidar").link.stats()
+            out["lidar"] = dict(messages=ls.messages, refused=ls.refused, last_error=ls.last_error)
         CloseHardwareStation(station)
         station = None
         time.sleep(0.3)  # a few more state samples: the robot at rest after StopMove
@@ -383,6 +393,8 @@ def main(argv=None) -> int:
     ap.add_argument("--record-data", default="", metavar="FILE", help="record frames, poses, commands (systems/robot/recording.py)")
     ap.add_argument("--work-dir", default="", help="emulator ground truth + log here (default: a temp dir)")
     ap.add_argument("--out", default="", metavar="RESULT.json")
+    ap.add_argument("--lidar", action="store_true", help="the L1 LiDAR: the emulator publishes its cloud, the "
+                    "station subscribes (systems/robot/go2_lidar.py) and the collision monitor uses it")
     ap.add_argument("--collision-monitor", default="", metavar="on|off|FILE.yaml",
                     help="the collision monitor after the navigator's command (systems/control/collision_monitor.py; "
                          "default off); before the station's SafetyFilter")

@@ -357,6 +357,7 @@ def test_navigator_diagram_exports_the_monitor_after_the_mux_when_enabled():
     on = MakeNavigatorDiagram(task, NavigatorConfig(collision_monitor=CollisionMonitorConfig(enabled=True)))
     assert on.HasOutputPort("collision_monitor_status") and on.HasOutputPort("velocity_command")
     assert on.GetSubsystemByName("nav_collision_monitor") is not None
+    assert on.HasInputPort("lidar_scan")  # optional: the L1's scans (left unconnected: the camera only)
     off = MakeNavigatorDiagram(task, NavigatorConfig())
     assert not off.HasOutputPort("collision_monitor_status")
 

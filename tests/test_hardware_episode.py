@@ -66,3 +66,22 @@ def test_emulated_episode_with_the_remote_segmenter(tmp_path):
     seg = r["segmentation"]
     assert seg["segmenter"] == "remote" and seg["completed"] >= 20 and seg["failed"] == 0 and seg["timeouts"] == 0
     assert r["faults"].get("mapper.label_shape_mismatch", 0) == 0 and r["faults"].get("mapper.segmenter_error", 0) == 0
+
+
+def test_emulated_episode_with_the_l1_lidar_feeding_the_collision_monitor(tmp_path):
+    """Issue 17: the emulator publishes the simulated L1's cloud (PointCloud2, odometry frame) over
+    DDS; the hardware station decodes it and the collision monitor takes the scans in (~35 s)."""
+    pytest.importorskip("unitree_sdk2py")
+    pytest.importorskip("cyclonedds")
+    pytest.importorskip("pyrealsense2")
+    domain = 230 + os.getpid() % 3  # clear of the tests above (190..229) and test_hardware_station.py (40..189)
+    out_json = tmp_path / "r.json"
+    out = subprocess.run([sys.executable, str(ROOT / "scripts/run_hardware_episode.py"), "--domain", str(domain),
+                          "--lidar", "--collision-monitor", "on", "--work-dir", str(tmp_path), "--out", str(out_json)],
+                         cwd=ROOT, capture_output=True, text=True, timeout=240)
+    assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
+    r = json.loads(out_json.read_text())["hardware"]
+    assert r["outcome"] == "success", r.get("message")
+    assert r["lidar"]["messages"] >= 50 and r["lidar"]["refused"] == 0
+    cm = r["collision_monitor"]
+    assert cm["lidar"] is True and cm["scans"] >= 50 and cm["fault_kinds"].get("stale_scan", 0) <= 1
