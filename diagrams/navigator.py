@@ -23,6 +23,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from models.go2.params import Go2Params, load_go2_params
 from systems.control.collision_monitor import AddCollisionMonitor, CollisionMonitorConfig
+from systems.control.obstacle_layer import NearFieldObstacleLayer, ObstacleLayerConfig
 from systems.control.grid_search import reachable_clearance
 from systems.control.local_planner_system import LocalPlanner
 from systems.control.planner_config import LocalPlannerConfig, passage_radius
@@ -95,22 +96,37 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
                                                                                        clearance),
                                    approach_clearance=(selector.approach_clearance if selector.approach_clearance is not None
                                                        else clearance))
+    # With the collision monitor's obstacle layer the planner's turn check sees what the monitor
+    # sees; a turn it refuses is then made after walking to where the box can turn (make_room).
+    cm = config.collision_monitor
     sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(
-        dataclasses.replace(config.navigator, selector=selector)))
-    planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(config.planner, go2))
+        dataclasses.replace(config.navigator, selector=selector,
+                            make_room=config.navigator.make_room or (cm.enabled and cm.planner_layer))))
+    cm = config.collision_monitor
+    layered = cm.enabled and cm.planner_layer
+    planner_cfg = dataclasses.replace(config.planner, room_search=True) if layered else config.planner
+    planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(planner_cfg, go2))
     mux = builder.AddNamedSystem(f"{name}_command_mux", CommandMux())
     builder.Connect(mapper.GetOutputPort("occupancy"), vm.GetInputPort("occupancy"))
     builder.Connect(mapper.GetOutputPort("frontiers"), vm.GetInputPort("frontiers"))
     builder.Connect(mapper.GetOutputPort("gaussians_obs"), vm.GetInputPort("gaussians_obs"))
     builder.Connect(vm.GetOutputPort("value_map"), sel.GetInputPort("value_map"))
     builder.Connect(mapper.GetOutputPort("detections"), sel.GetInputPort("detections"))
-    builder.Connect(mapper.GetOutputPort("occupancy"), planner.GetInputPort("occupancy"))
+    layer = None
+    if layered:  # the planner's map: the camera map + the monitor's near points
+        layer = builder.AddNamedSystem(f"{name}_obstacle_layer", NearFieldObstacleLayer(ObstacleLayerConfig(
+            radius=cm.planner_layer_radius, travel_m=cm.planner_layer_travel_m, resolution=config.mapper.grid_resolution,
+            max_jump_m=cm.max_odometry_jump, period=cm.period)))
+        builder.Connect(mapper.GetOutputPort("occupancy"), layer.GetInputPort("occupancy"))
+        builder.Connect(layer.GetOutputPort("occupancy"), planner.GetInputPort("occupancy"))
+    else:
+        builder.Connect(mapper.GetOutputPort("occupancy"), planner.GetInputPort("occupancy"))
     builder.Connect(sel.GetOutputPort("goal"), planner.GetInputPort("goal"))
     builder.Connect(planner.GetOutputPort("planner_status"), sel.GetInputPort("planner_status"))
     builder.Connect(planner.GetOutputPort("velocity_command"), mux.GetInputPort("planner_command"))
     builder.Connect(sel.GetOutputPort("spin_command"), mux.GetInputPort("spin_command"))
     systems = dict(mapper=mapper, value_map=vm, selector=sel, planner=planner, mux=mux, prior=prior, go2=go2, name=name,
-                   collision_monitor_config=config.collision_monitor,
+                   collision_monitor_config=config.collision_monitor, obstacle_layer=layer,
                    rgbd_inputs=[mapper.GetInputPort("rgbd")],
                    X_WB_inputs=[vm.GetInputPort("X_WB"), planner.GetInputPort("X_WB")],
                    base_velocity_inputs=[planner.GetInputPort("base_velocity")])
@@ -175,6 +191,9 @@ def ConnectNavigator(builder: DiagramBuilder, nav: dict, *, rgbd, X_WB, base_vel
                                       lidar_scan=lidar_scan if cm_config.use_lidar else None,
                                       name=f"{nav['name']}_collision_monitor")
         nav["collision_monitor"] = monitor
+        if nav.get("obstacle_layer") is not None:
+            builder.Connect(monitor.GetOutputPort("collision_monitor_status"),
+                            nav["obstacle_layer"].GetInputPort("collision_monitor_status"))
         command = monitor.GetOutputPort("velocity_command")
     if safety:
         cfg = safety_config or SafetyConfig(feedthrough=True)
@@ -204,6 +223,9 @@ def MakeNavigatorDiagram(task: NavigationTask, config: NavigatorConfig, go2: Go2
             builder.ConnectInput(port_name, monitor.GetInputPort(port_name))
         if config.collision_monitor.use_lidar:  # optional: left unconnected, the monitor has the camera only
             builder.ExportInput(monitor.GetInputPort("lidar_scan"), "lidar_scan")
+        if s["obstacle_layer"] is not None:
+            builder.Connect(monitor.GetOutputPort("collision_monitor_status"),
+                            s["obstacle_layer"].GetInputPort("collision_monitor_status"))
         command = monitor.GetOutputPort("velocity_command")
         builder.ExportOutput(monitor.GetOutputPort("collision_monitor_status"), "collision_monitor_status")
     builder.ExportOutput(command, "velocity_command")

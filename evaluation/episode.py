@@ -400,6 +400,7 @@ def _add_navigator_stats(out: dict, nav: dict, context) -> None:
     out["glimpses"] = {"decisions": int(getattr(status, "glimpse_decisions", 0)),
                        "rejected": int(getattr(status, "glimpses_rejected", 0))}
     out["looks"] = int(getattr(status, "looks", 0))
+    out["make_rooms"] = int(getattr(status, "make_rooms", 0))
     out["readmissions"] = int(getattr(status, "readmissions", 0))
     faults = {}
     for k, v in dict(getattr(stats, "faults", {})).items():

@@ -123,12 +123,23 @@ class CollisionMonitorConfig:
     free_resolution: float = 0.05  # m, cells of the seen-floor memory (odometry frame)
     unseen_min_cells: int = 2  # the swept box enters at least this many unseen cells
     unseen_slow_factor: float = 0.4  # unseen_action "slow": the twist is scaled by this
+    # The planner's obstacle layer (systems/control/obstacle_layer.py): the memory's points within
+    # planner_layer_radius of the base are OCCUPIED in the local planner's map, so its turn check and
+    # swept-box check see what the monitor sees (calibration: the camera map misses walls within the
+    # camera's minimum range; the monitor vetoed every turn the navigator asked for; occlusion_0046).
+    planner_layer: bool = True
+    planner_layer_radius: float = 1.0  # m (the camera sees the floor from ~0.5 m ahead; 1 m covers the turning disc + 0.6 m)
+    planner_layer_travel_m: float = 3.0  # m walked after a layer cell was last seen, then dropped (odometry drift)
 
     def __post_init__(self):
         if self.mode not in ("zones", "ttc"):
             raise ValueError(f"collision monitor mode {self.mode!r}: expected zones or ttc")
         if self.unseen_action not in ("none", "slow", "stop"):
             raise ValueError(f"collision monitor unseen_action {self.unseen_action!r}: expected none, slow or stop")
+        for name in ("planner_layer_radius", "planner_layer_travel_m"):
+            v = getattr(self, name)
+            if not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"collision monitor {name} {v!r}: expected > 0 m")
 
 
 def load_collision_monitor_config(path=None, *, data: str | None = None) -> CollisionMonitorConfig:

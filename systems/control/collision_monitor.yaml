@@ -30,3 +30,8 @@ unseen_action: none      # none | slow | stop: a sweep into floor no frame has s
 free_resolution: 0.05    # m
 unseen_min_cells: 2
 unseen_slow_factor: 0.4
+use_lidar: true          # the simulated station builds its L1 LiDAR for the monitor
+scan_timeout_s: 0.35     # s, no scan for this long: stale_scan fault
+planner_layer: true      # the memory's near points are OCCUPIED in the local planner's map (obstacle_layer.py)
+planner_layer_radius: 1.0  # m
+planner_layer_travel_m: 3.0  # m walked after a layer cell was last seen, then dropped

@@ -116,6 +116,10 @@ class PlannerStatus:
     # within the circumscribed radius + box_safety_margin (the navigator's look-around and
     # recovery turns bypass this planner, so they ask; True when unknown: no map or pose).
     turn_clear: bool = True
+    # Where the box could turn (world xy), when turn_clear is False and LocalPlannerConfig.room_search:
+    # the end of the escape (or retreat) maneuver from this pose; None otherwise. The navigator walks
+    # there before a turn it cannot make here (NavigatorParams.make_room).
+    room_xy: tuple | None = None
     # Ticks on which the tracker was re-synchronised to the measured velocity.
     resyncs: int = 0
     # Number of path searches so far.
@@ -204,8 +208,15 @@ def local_planner_update(memory: PlannerMemory, *, occupancy: OccupancyMap | Non
             reach = params.planning_radius + config.box_safety_margin
             p0 = np.asarray(pose, float)[None, :2]
             turn_clear = bool(hazard_distance(view, p0, reach + 0.01)[0] >= reach)
+        room_xy = None
+        if not turn_clear and config.room_search:
+            box_ = ((0.5 * params.footprint.length, 0.5 * params.footprint.width, config.box_safety_margin)
+                    if config.passage_heading_tolerance_deg is not None else None)
+            m = choose_maneuver(view, np.asarray(pose, float), None, time, None, config, params, box_)
+            if m is not None and m.kind in ("escape", "retreat"):
+                room_xy = (float(m.point[0]), float(m.point[1]))
         status_out = PlannerStatus(
-            status=status, detail=detail, turn_clear=turn_clear,
+            status=status, detail=detail, turn_clear=turn_clear, room_xy=room_xy,
             path=frozen(plan.path) if has_plan else frozen(np.zeros((0, 2))),
             lookahead=frozen(lookahead), goal_xy=frozen(goal_xy), distance_to_goal=dist,
             command=cmd, faults=faults, safety_stops=safety_stops, resyncs=resyncs,

@@ -105,6 +105,10 @@ class LocalPlannerConfig:
     # The turn towards the look-ahead refused, a `reverse_turn` to face away from it (then slide
     # there backwards) where that sweep is clear and shorter; done within reverse_turn_tolerance.
     reverse_turn_enabled: bool = True
+    # Report where the box could turn (PlannerStatus.room_xy: the escape maneuver's end) whenever a
+    # turn in place is not clear here; costs one escape search per tick while it is not. Off by
+    # default (runs as before); on with the collision monitor's obstacle layer (diagrams.navigator).
+    room_search: bool = False
     reverse_turn_tolerance: float = 0.1  # rad
     # s, m/s, rad/s: a tracking command below both speeds for this long, with the look-ahead point
     # farther than goal_tolerance, counts as refused (the robot creeps at the edge of the safe set).

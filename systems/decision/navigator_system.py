@@ -370,6 +370,13 @@ class NavigatorParams:
     # coverage walk that re-admission loses to (3 / 8).
     readmit_policies: tuple = ("frontier",)
     readmit_look: bool = True
+    # Make room (issue 17, calibration with the collision monitor's obstacle layer): a turn in place
+    # the navigator wants (the initial look-around, a recovery turn) where the box cannot turn is
+    # not dropped: the robot first walks to the planner's room_xy (where it can) for at most
+    # make_room_decisions decisions, then turns. Off by default (runs as before); on with the
+    # obstacle layer (diagrams.navigator), whose near-field points make turn_clear honest.
+    make_room: bool = False
+    make_room_decisions: int = 8
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -380,6 +387,8 @@ class NavigatorState:
     last_favm: FavmOutput | None = None
     decision_count: int = 0
     spin_remaining: int = 0
+    make_room_left: int = 0  # decisions left to walk to the planner's room_xy before a wanted turn
+    make_rooms: int = 0  # make-room walks started (NavigatorParams.make_room)
     no_candidate_streak: int = 0
     stop: bool = False
     first_target_sighting_step: int = -1
@@ -436,6 +445,7 @@ class NavigatorStatus:
     glimpse_decisions: int = 0  # decisions spent chasing an unverified target glimpse
     glimpses_rejected: int = 0  # glimpses given up without a verification
     looks: int = 0  # arrival looks (turns towards a reached frontier's unknown side)
+    make_rooms: int = 0  # walks to where the box can turn before a wanted turn (NavigatorParams.make_room)
     readmissions: int = 0  # decisions among re-admitted excluded frontiers (readmit_frontiers)
 
 
@@ -511,6 +521,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     st = dataclasses.replace(st, decision_count=st.decision_count + 1, last_value_map=vm, last_favm=favm)
     if st.decision_count == 1:
         st.spin_remaining = params.initial_spin_decisions
+        st.make_room_left = params.make_room_decisions
     targets = verified_target_points(detections)
     if params.policy == "random":
         rng_stop = np.random.default_rng([params.random_seed, st.decision_count, 7])
@@ -538,7 +549,17 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
     turn_ok = planner is None or bool(getattr(planner, "turn_clear", True))
     if st.spin_remaining > 0 and targets is None and turn_ok:
         st.spin_remaining -= 1
+        st.make_room_left = params.make_room_decisions
         return st, NavigationGoal(xy=None, stop=False, timestamp=time), True
+    room = getattr(planner, "room_xy", None) if planner is not None else None
+    if st.spin_remaining > 0 and targets is None and params.make_room and room is not None and st.make_room_left > 0:
+        st.make_room_left -= 1
+        st.make_rooms += int(st.make_room_left == params.make_room_decisions - 1)
+        if st.last_goal is None or st.last_goal.xy is None or st.selector.goal_kind != "recovery" \
+                or np.linalg.norm(np.asarray(st.last_goal.xy) - np.asarray(room)) > params.selector.reach_radius:
+            st.last_goal = NavigationGoal(xy=np.asarray(room, float), stop=False, timestamp=time)
+        st.selector = dataclasses.replace(st.selector, goal_kind="recovery", goal_xy=np.asarray(st.last_goal.xy))
+        return st, st.last_goal, False
     st.spin_remaining = 0
     if st.look_remaining > 0 and targets is None and turn_ok:
         st.look_remaining -= 1
@@ -700,6 +721,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         if st.no_candidate_streak >= params.recovery_spin_after:
             st.no_candidate_streak = 0
             st.spin_remaining = params.initial_spin_decisions // 2
+            st.make_room_left = params.make_room_decisions
     else:
         st.no_candidate_streak = 0
     goal = NavigationGoal(xy=decision.goal_xy, stop=st.stop, timestamp=time,
@@ -791,7 +813,7 @@ class WaypointSelectorSystem(LeafSystem):
             held_time_s=st.hold_decisions * self._params.decision_period,
             blacklisted=st.progress.blacklisted, recoveries=st.progress.recoveries, dwells=st.progress.dwells,
             glimpse_decisions=st.glimpse_decisions_total, glimpses_rejected=len(st.rejected_glimpses),
-            looks=st.looks, readmissions=st.readmissions))
+            looks=st.looks, readmissions=st.readmissions, make_rooms=st.make_rooms))
 
 
 class CommandMux(LeafSystem):
