@@ -247,6 +247,51 @@ def paired_differences(results: list[dict], baseline: str = "no_imagination") ->
     return out
 
 
+def paired_runs(a_results: list[dict], b_results: list[dict], pairs: list[tuple[str, str]]) -> list[dict]:
+    """Group ``label_b`` of run B against group ``label_a`` of run A on the episodes both ran
+    (matched by suite and episode_id), for each (label_a, label_b) of ``pairs`` (group labels as
+    :func:`group_label` writes them): two runs of one study with a setting changed (the collision
+    monitor on / off), or two groups of one run (ground-truth vs noisy labels). Each row: dict(a, b,
+    n, sr_a, sr_b, wins, losses, mcnemar_p, d_sr, d_sr_ci95, d_spl, d_spl_ci95, collision_episodes_a,
+    collision_episodes_b, contacts_a, contacts_b); wins = solved by B only."""
+    def index(results):
+        out = defaultdict(dict)
+        for r in latest_results([r for r in results if isinstance(r, dict) and "episode_id" in r]):
+            out[group_label(r)][(str(r.get("suite", "")), r["episode_id"])] = r
+        return out
+    ia, ib = index(a_results), index(b_results)
+    rows = []
+    for la, lb in pairs:
+        a, b = ia.get(la, {}), ib.get(lb, {})
+        common = sorted(set(a) & set(b), key=str)
+        if not common:
+            continue
+        ds = np.array([float(bool(b[e].get("success"))) - float(bool(a[e].get("success"))) for e in common])
+        dp = np.array([_num0(b[e].get("spl")) - _num0(a[e].get("spl")) for e in common])
+        wins, losses = int((ds > 0).sum()), int((ds < 0).sum())
+        coll = {k: [int(_num0(r[e].get("collisions"))) for e in common] for k, r in (("a", a), ("b", b))}
+        rows.append(dict(a=la, b=lb, n=len(common), sr_a=float(np.mean([bool(a[e].get("success")) for e in common])),
+                         sr_b=float(np.mean([bool(b[e].get("success")) for e in common])), wins=wins, losses=losses,
+                         mcnemar_p=mcnemar_exact_p(wins, losses), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds),
+                         d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp),
+                         collision_episodes_a=sum(c > 0 for c in coll["a"]),
+                         collision_episodes_b=sum(c > 0 for c in coll["b"]),
+                         contacts_a=sum(coll["a"]), contacts_b=sum(coll["b"])))
+    return rows
+
+
+def paired_runs_table(rows: list[dict]) -> str:
+    """The rows of :func:`paired_runs` as a Markdown table."""
+    body = [[r["a"] if r["a"] == r["b"] else f"{r['b']} vs {r['a']}", str(r["n"]), f"{r['sr_a']:.2f} → {r['sr_b']:.2f}",
+             f"{r['wins']} / {r['losses']}", _f(r["mcnemar_p"], "{:.3f}"),
+             f"{r['d_sr']:+.3f} [{r['d_sr_ci95'][0]:+.2f}, {r['d_sr_ci95'][1]:+.2f}]",
+             f"{r['d_spl']:+.3f} [{r['d_spl_ci95'][0]:+.2f}, {r['d_spl_ci95'][1]:+.2f}]",
+             f"{r['collision_episodes_a']} → {r['collision_episodes_b']}", f"{r['contacts_a']} → {r['contacts_b']}"]
+            for r in rows]
+    return _table(["group (B vs A)", "paired episodes", "SR A → B", "wins / losses (B)", "McNemar p (exact)",
+                   "ΔSR [95 % CI]", "ΔSPL [95 % CI]", "collision episodes A → B", "contacts A → B"], body) if body else ""
+
+
 def _num0(x) -> float:
     return float(x) if _isnum(x) else 0.0
 

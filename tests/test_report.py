@@ -244,3 +244,20 @@ def test_hinted_is_paired_with_plain():
     md = render_report(plain + hinted)
     assert "Instruction conditions, paired" in md
     assert "no_imagination[instruction=hinted] vs no_imagination[instruction=plain] ⚠ n < 30 | 4 | 2 / 0 | 0.500 | +0.500" in md
+
+
+def test_paired_runs_match_episodes_across_two_runs_and_count_contacts():
+    from evaluation.report import paired_runs, paired_runs_table
+
+    off = [_line("no_imagination", e, ok, collisions=c) for e, (ok, c) in enumerate([(True, 2), (True, 0), (False, 1),
+                                                                                       (True, 0)])]
+    on = [_line("no_imagination", e, ok, collisions=0) for e, ok in enumerate([True, False, True, True, True])]
+    noisy = [_line("no_imagination", e, False, cond="segmenter=noisy") for e in range(4)]
+    (row,) = paired_runs(off, on, [("no_imagination", "no_imagination")])
+    assert row["n"] == 4 and row["wins"] == 1 and row["losses"] == 1  # episode 4 has no partner
+    assert row["sr_a"] == 0.75 and row["sr_b"] == 0.75 and row["d_sr"] == 0.0
+    assert (row["collision_episodes_a"], row["collision_episodes_b"], row["contacts_a"], row["contacts_b"]) == (2, 0, 3, 0)
+    (row,) = paired_runs(off, off + noisy, [("no_imagination", "no_imagination[segmenter=noisy]")])
+    assert row["losses"] == 3 and row["wins"] == 0 and row["mcnemar_p"] == pytest.approx(0.25)
+    assert "| no_imagination[segmenter=noisy] vs no_imagination | 4 | 0.75 → 0.00 | 0 / 3 | 0.250" in paired_runs_table([row])
+    assert paired_runs(off, on, [("full@layout", "full@layout")]) == []

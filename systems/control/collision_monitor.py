@@ -55,8 +55,13 @@ diagrams.navigator.ConnectNavigator adds the monitor after the command mux, befo
 station's SafetyFilter or the hardware station's exported ``velocity_command`` (whose SafetyFilter
 is inside the station). The planner's own swept-disc check on the map (tracking.motion_is_safe)
 stays: it plans with the map, the monitor vetoes with raw points (obstacles the map has not seen,
-the box's corners in a turn). The monitor's veto is invisible to the planner (its stall detector
-reads its own command): a stopped robot is recovered by the navigator's progress monitor.
+the box's corners in a turn). The veto itself is invisible to the planner (its stall detector
+reads its own command), but what the monitor sees is not: with ``planner_layer`` (default) the
+memory's points within ``planner_layer_radius`` are OCCUPIED in the local planner's map
+(systems/control/obstacle_layer.py, Nav2's local-costmap obstacle layer fed by the same LiDAR), so
+the planner's turn and swept-box checks refuse what the monitor would stop, and a turn the
+navigator wants where the box cannot turn is made after walking to where it can (the planner's
+``room_xy``, the navigator's ``make_room``).
 
 ``CollisionMonitorConfig.enabled`` is False by default (ConnectNavigator adds no system then, so a
 run is exactly as before). Pure functions below; :class:`CollisionMonitor` is the thin system.
