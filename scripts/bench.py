@@ -261,6 +261,7 @@ STAGES = [
     ("systems.control.benchmarks", "bench_local_planner"),
     ("systems.control.collision_monitor", "bench_collision_monitor"),
     ("systems.perception.lidar", "bench_lidar"),
+    ("systems.control.obstacle_layer", "bench_obstacle_layer"),
     ("systems.imagination.occluder_sampler", "bench_sampler"),
     ("systems.imagination.world_models.ply_io", "bench_ply"),
     ("systems.imagination.world_models.layout", "bench_layout"),

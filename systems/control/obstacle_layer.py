@@ -194,3 +194,59 @@ class NearFieldObstacleLayer(LeafSystem):
         occ = self._occupancy.Eval(context)
         layer = context.get_abstract_state(self._state).get_value()
         output.set_value(overlay_points(occ, layer.points_W(self._config.resolution), layer.stamp))
+
+
+def bench_obstacle_layer(repeat: int = 50) -> list[dict]:
+    """Per monitor memory update: the layer's update (600 memory points, 400 layer cells) and the
+    overlay on a 20 x 20 m map at 5 cm (the planner's map Eval); and the planner's room search (one
+    escape search) where a turn in place is not clear (scripts/bench.py)."""
+    import time  # noqa: PLC0415 - bench only
+
+    from models.go2.params import load_go2_params  # noqa: PLC0415
+    from systems.control.collision_monitor import PointMemory  # noqa: PLC0415
+    from systems.control.local_planner import PlannerMemory, local_planner_update  # noqa: PLC0415
+    from systems.control.planner_config import LocalPlannerConfig  # noqa: PLC0415
+    from systems.types import FREE  # noqa: PLC0415
+
+    rng = np.random.default_rng(0)
+    n = 400
+    cells = np.full((n, n), FREE, np.uint8)
+    cells[:, 196] = OCCUPIED
+    occ = OccupancyMap(origin=(-10.0, -10.0), resolution=0.05, cells=cells, explored=np.ones((n, n), bool),
+                       timestamp=1.0)
+    cfg = ObstacleLayerConfig()
+    layer = LayerState()
+    for k in range(20):  # a walk along a wall: the layer fills up
+        P = np.column_stack([rng.uniform(-1, 1, 600), rng.uniform(-1, 1, 600)])
+        layer = update_layer(layer, PointMemory(points_M=P, seen_at=np.zeros(600), X_WM=(0.05 * k, 0.0, 0.0),
+                                                frame_time=0.1 * (k + 1)), cfg)
+    mem = PointMemory(points_M=P, seen_at=np.zeros(600), X_WM=(1.0, 0.0, 0.0), frame_time=5.0)
+
+    def timed(fn):
+        ts = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            fn()
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts)), float(np.percentile(ts, 90))
+
+    up = timed(lambda: update_layer(layer, mem, cfg))
+    ov = timed(lambda: overlay_points(occ, layer.points_W(cfg.resolution), layer.stamp + 1.0))
+    go2 = load_go2_params()
+    pose = np.array([-0.15 + 0.39, 0.0, 0.4])  # 0.39 m from the wall (x = -0.15): a turn in place is not clear
+    room = {}
+    for search in (False, True):
+        pc = LocalPlannerConfig(room_search=search)
+        status = local_planner_update(PlannerMemory(), occupancy=occ, pose=pose, base_velocity=np.zeros(3), goal=None,
+                                      time=0.0, config=pc, params=go2).status
+        assert not status.turn_clear and (status.room_xy is not None) == search
+        room[search] = timed(lambda: local_planner_update(PlannerMemory(), occupancy=occ, pose=pose,
+                                                          base_velocity=np.zeros(3), goal=None, time=0.0,
+                                                          config=pc, params=go2))
+    return [dict(name="obstacle layer: update (600 memory points)", median_s=up[0], p90_s=up[1],
+                 notes=f"{len(layer.keys)} layer cells"),
+            dict(name="obstacle layer: overlay on a 400 x 400 map", median_s=ov[0], p90_s=ov[1]),
+            dict(name="planner tick, no goal, turn not clear: room search off", median_s=room[False][0],
+                 p90_s=room[False][1]),
+            dict(name="planner tick, no goal, turn not clear: room search on (one escape search)",
+                 median_s=room[True][0], p90_s=room[True][1])]
