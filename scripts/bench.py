@@ -260,7 +260,7 @@ STAGES = [
     ("bench_mapping", "bench_mapper"),
     ("systems.control.benchmarks", "bench_local_planner"),
     ("systems.control.collision_monitor", "bench_collision_monitor"),
-    ("systems.perception.lidar", "bench_lidar"),
+    ("bench_sim", "bench_lidar"),
     ("systems.control.obstacle_layer", "bench_obstacle_layer"),
     ("systems.imagination.occluder_sampler", "bench_sampler"),
     ("systems.imagination.world_models.ply_io", "bench_ply"),

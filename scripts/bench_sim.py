@@ -222,6 +222,60 @@ def _format(row: dict) -> str:
     return f"{row['name']:>16}: median {row['median_s'] * 1e3:9.2f} ms  p90 {row['p90_s'] * 1e3:9.2f} ms{extra}"
 
 
+def bench_lidar(repeat: int = 30) -> list[dict]:
+    """One scan of the simulated L1 in the station (systems/perception/lidar.py: 4 faces of 32 x 32
+    rendered by VTK, points), and the collision monitor taking a scan into its memory. (Here, not in
+    lidar.py: it builds the station, a diagram, and the monitor, another stage.)"""
+    import dataclasses
+    import time
+
+    import numpy as np
+
+    from diagrams.station import MakeNavigationStation, StationConfig
+    from models.go2.params import load_go2_params
+    from scenes.generator import generate
+    from systems.control.collision_monitor import CollisionMonitorConfig, MonitorStatus, monitor_update
+    from systems.perception.lidar import SimulatedLidarConfig
+
+    params = load_go2_params()
+    station = MakeNavigationStation(generate("occlusion", 3), config=StationConfig(lidar=SimulatedLidarConfig(enabled=True)))
+    ctx = station.CreateDefaultContext()
+    lidar = station.GetSubsystemByName("lidar")
+    lctx = lidar.GetMyMutableContextFromRoot(ctx)
+    plant = station.GetSubsystemByName("plant")
+    pctx = plant.GetMyMutableContextFromRoot(ctx)
+    q0 = plant.GetPositions(pctx).copy()
+    render, scans = [], []
+    for k in range(repeat + 3):
+        q = q0.copy()
+        q[-1] += 0.05 * (k + 1)  # a new pose: the renders are not cached
+        plant.SetPositions(pctx, q)
+        t0 = time.perf_counter()
+        state = lctx.get_mutable_state()
+        lidar._sample(lctx, state)
+        dt = time.perf_counter() - t0
+        if k >= 3:
+            render.append(dt)
+        scans.append(lidar.GetOutputPort("lidar_scan").Eval(lctx))
+    config = CollisionMonitorConfig(enabled=True)
+    status = MonitorStatus()
+    ingest = []
+    for k, scan in enumerate(scans):
+        scan = dataclasses.replace(scan, timestamp=0.1 * (k + 1))
+        t0 = time.perf_counter()
+        status = monitor_update(status, command=(0.3, 0.0, 0.2), now=scan.timestamp, pose=(0.0, 0.0, 0.0), frame=None,
+                                params=params, X_BC=params.camera.X_BC(), config=config, scan=scan)
+        if k >= 3:
+            ingest.append(time.perf_counter() - t0)
+    n = int(np.median([len(s.points_B) for s in scans]))
+    return [dict(name=f"lidar: one simulated L1 scan ({len(lidar.rays.index)} faces of "
+                      f"{SimulatedLidarConfig().face_resolution}^2, VTK depth + points)",
+                 median_s=float(np.median(render)), p90_s=float(np.percentile(render, 90)), notes=f"{n} points"),
+            dict(name="collision monitor: a scan into the memory + one decision", median_s=float(np.median(ingest)),
+                 p90_s=float(np.percentile(ingest, 90)), target_s=0.002,
+                 notes=f"memory {len(status.memory.points_M)} points")]
+
+
 if __name__ == "__main__":
     from evaluation.cli import ArgumentParser
 

@@ -60,6 +60,11 @@ def test_cells_stay_while_the_robot_stands_and_go_after_it_walked_travel_m():
     for k in range(60):
         st = update_layer(st, memory([], (0.0, 0.0, 0.0), 2.0 + k), cfg)
     assert st.keys.tolist() == [[0, 8]]
+    # The same cells seen again: the layer's key for the planner (changed_at) stays, the stamp moves.
+    assert st.changed_at == 1.0 and st.stamp == 61.0
+    st2 = update_layer(st, memory([[0.0, 0.43]], (0.0, 0.0, 0.0), 62.0), cfg)
+    assert st2.changed_at == 1.0 and st2.keys.tolist() == [[0, 8]]
+    assert update_layer(st, memory([[0.0, 0.52]], (0.0, 0.0, 0.0), 62.0), cfg).changed_at == 62.0
     # Walking 1.2 m (0.2 m per update) without seeing it again: dropped after 1.0 m.
     for k in range(6):
         st = update_layer(st, memory([], (0.2 * (k + 1), 0.0, 0.0), 70.0 + k), cfg)

@@ -25,7 +25,10 @@ monitor's odometry fault, which clears its memory) clears the layer.
 
 The layer is updated when the monitor's memory takes in a frame or a scan (checked every
 ``period``); the output map's timestamp, which the planner keys its view on
-(grid_search.map_key), is the newest of the map's and the layer's update time.
+(grid_search.map_key), is the newest of the camera map's and the time the layer's set of cells last
+changed, so scans that see the same cells again (most of them) do not make the planner rebuild its
+view (on the robot, where the loop runs in real time, re-keying the map at every scan made the
+planner rebuild and re-plan at the scan rate).
 """
 
 from __future__ import annotations
@@ -111,6 +114,7 @@ class LayerState:
     travel: float = 0.0  # m, odometry path length so far (between memory updates)
     last_xy: tuple = (math.nan, math.nan)  # odometry xy at the last memory update
     stamp: float = -math.inf  # memory time of the last update
+    changed_at: float = -math.inf  # memory time at which the set of cells last changed (the output map's key)
     clears: int = 0  # odometry jumps that cleared the layer
 
     def __deepcopy__(self, memo):
@@ -144,8 +148,9 @@ def update_layer(state: LayerState, memory, config: ObstacleLayerConfig) -> Laye
         keys, seen = allk[first], allt[first]
         keep = travel - seen <= config.travel_m
         keys, seen = keys[keep], seen[keep]
+    same = len(keys) == len(state.keys) and (len(keys) == 0 or np.array_equal(keys, state.keys))
     return LayerState(keys=keys, seen_travel=seen, travel=travel, last_xy=(float(xm), float(ym)), stamp=stamp,
-                      clears=clears)
+                      changed_at=state.changed_at if same else stamp, clears=clears)
 
 
 class NearFieldObstacleLayer(LeafSystem):
@@ -193,7 +198,7 @@ class NearFieldObstacleLayer(LeafSystem):
     def _calc(self, context: Context, output: AbstractValue) -> None:
         occ = self._occupancy.Eval(context)
         layer = context.get_abstract_state(self._state).get_value()
-        output.set_value(overlay_points(occ, layer.points_W(self._config.resolution), layer.stamp))
+        output.set_value(overlay_points(occ, layer.points_W(self._config.resolution), layer.changed_at))
 
 
 def bench_obstacle_layer(repeat: int = 50) -> list[dict]:
@@ -231,7 +236,7 @@ def bench_obstacle_layer(repeat: int = 50) -> list[dict]:
         return float(np.median(ts)), float(np.percentile(ts, 90))
 
     up = timed(lambda: update_layer(layer, mem, cfg))
-    ov = timed(lambda: overlay_points(occ, layer.points_W(cfg.resolution), layer.stamp + 1.0))
+    ov = timed(lambda: overlay_points(occ, layer.points_W(cfg.resolution), layer.changed_at + 1.0))
     go2 = load_go2_params()
     pose = np.array([-0.15 + 0.39, 0.0, 0.4])  # 0.39 m from the wall (x = -0.15): a turn in place is not clear
     room = {}
