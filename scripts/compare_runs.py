@@ -33,6 +33,18 @@ def results_of(path: str) -> list[dict]:
     return read_results(f)
 
 
+def split_pair(text: str) -> tuple[str, str]:
+    """"A_LABEL=B_LABEL" at the one "=" outside brackets (labels may hold "[segmenter=noisy]")."""
+    depth, cuts = 0, []
+    for i, ch in enumerate(text):
+        depth += (ch == "[") - (ch == "]")
+        if ch == "=" and depth == 0:
+            cuts.append(i)
+    if len(cuts) != 1 or cuts[0] in (0, len(text) - 1):
+        raise UsageError(f"--pair {text!r}: expected A_LABEL=B_LABEL")
+    return text[:cuts[0]], text[cuts[0] + 1:]
+
+
 def main(argv=None) -> int:
     ap = ArgumentParser(prog="compare_runs.py", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("a", help="reference run: an evaluate.py output folder or its results.jsonl")
@@ -48,9 +60,7 @@ def main(argv=None) -> int:
         if args.pair:
             pairs = []
             for text in args.pair:
-                x, sep, y = text.partition("=")
-                if not sep or not x or not y:
-                    raise UsageError(f"--pair {text!r}: expected A_LABEL=B_LABEL")
+                x, y = split_pair(text)
                 pairs.append((x, y))
         else:
             wanted = [g for g in args.groups.split(",") if g] or sorted(la & lb)

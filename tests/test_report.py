@@ -261,3 +261,23 @@ def test_paired_runs_match_episodes_across_two_runs_and_count_contacts():
     assert row["losses"] == 3 and row["wins"] == 0 and row["mcnemar_p"] == pytest.approx(0.25)
     assert "| no_imagination[segmenter=noisy] vs no_imagination | 4 | 0.75 → 0.00 | 0 / 3 | 0.250" in paired_runs_table([row])
     assert paired_runs(off, on, [("full@layout", "full@layout")]) == []
+
+
+def test_compare_runs_pair_splits_at_the_equals_sign_outside_brackets(tmp_path, capsys):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("compare_runs", Path(__file__).resolve().parent.parent / "scripts/compare_runs.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.split_pair("no_imagination=no_imagination[segmenter=noisy]") == (
+        "no_imagination", "no_imagination[segmenter=noisy]")
+    assert mod.split_pair("a[segmenter=noisy]=b") == ("a[segmenter=noisy]", "b")
+    for bad in ("a=b=c", "=b", "a=", "ab"):
+        with pytest.raises(mod.UsageError):
+            mod.split_pair(bad)
+    f = tmp_path / "results.jsonl"
+    f.write_text("\n".join(json.dumps(r) for r in [_line("no_imagination", e, e % 2 == 0) for e in range(4)] +
+                           [_line("no_imagination", e, True, cond="segmenter=noisy") for e in range(4)]))
+    assert mod.main([str(tmp_path), str(f), "--pair", "no_imagination=no_imagination[segmenter=noisy]"]) == 0
+    assert "| 4 | 0.50 → 1.00 | 2 / 0 |" in capsys.readouterr().out
+    assert mod.main([str(tmp_path), str(f), "--groups", "bogus"]) == 2
