@@ -214,6 +214,16 @@ def all_groups_table(summary: dict) -> str:
     return _table(header, rows)
 
 
+def _paired_stats(base: dict, group: dict, common: list) -> dict:
+    """n, ΔSR / ΔSPL (group − base) with bootstrap intervals, wins / losses of the group and the
+    exact McNemar p over the episodes ``common`` to both ({episode: result} dicts)."""
+    ds = np.array([float(bool(group[e].get("success"))) - float(bool(base[e].get("success"))) for e in common])
+    dp = np.array([_num0(group[e].get("spl")) - _num0(base[e].get("spl")) for e in common])
+    wins, losses = int((ds > 0).sum()), int((ds < 0).sum())
+    return dict(n=len(common), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds), d_spl=float(dp.mean()),
+                d_spl_ci95=bootstrap_ci(dp), wins=wins, losses=losses, mcnemar_p=mcnemar_exact_p(wins, losses))
+
+
 def paired_differences(results: list[dict], baseline: str = "no_imagination") -> dict:
     """Every group against ``baseline`` on the episodes both ran, per suite (a paired comparison:
     the same scenes, start and target): {label: dict(suite, n, d_sr, d_sr_ci95, d_spl, d_spl_ci95,
@@ -235,14 +245,10 @@ def paired_differences(results: list[dict], baseline: str = "no_imagination") ->
         common = sorted(set(eps) & set(base), key=str)
         if not common:
             continue
-        ds = np.array([float(bool(eps[e].get("success"))) - float(bool(base[e].get("success"))) for e in common])
-        dp = np.array([_num0(eps[e].get("spl")) - _num0(base[e].get("spl")) for e in common])
-        wins, losses = int((ds > 0).sum()), int((ds < 0).sum())
-        discordance = (wins + losses) / len(common)
+        d = _paired_stats(base, eps, common)
+        discordance = (d["wins"] + d["losses"]) / len(common)
         out[label if not suite else f"{suite}/{label}"] = dict(
-            suite=suite, group=label, n=len(common), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds),
-            d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp), wins=wins, losses=losses,
-            mcnemar_p=mcnemar_exact_p(wins, losses), discordance=discordance,
+            suite=suite, group=label, **d, discordance=discordance,
             n_resolve_5pt=episodes_to_resolve(discordance, RESOLVE_DELTA_SR))
     return out
 
@@ -266,14 +272,9 @@ def paired_runs(a_results: list[dict], b_results: list[dict], pairs: list[tuple[
         common = sorted(set(a) & set(b), key=str)
         if not common:
             continue
-        ds = np.array([float(bool(b[e].get("success"))) - float(bool(a[e].get("success"))) for e in common])
-        dp = np.array([_num0(b[e].get("spl")) - _num0(a[e].get("spl")) for e in common])
-        wins, losses = int((ds > 0).sum()), int((ds < 0).sum())
         coll = {k: [int(_num0(r[e].get("collisions"))) for e in common] for k, r in (("a", a), ("b", b))}
-        rows.append(dict(a=la, b=lb, n=len(common), sr_a=float(np.mean([bool(a[e].get("success")) for e in common])),
-                         sr_b=float(np.mean([bool(b[e].get("success")) for e in common])), wins=wins, losses=losses,
-                         mcnemar_p=mcnemar_exact_p(wins, losses), d_sr=float(ds.mean()), d_sr_ci95=bootstrap_ci(ds),
-                         d_spl=float(dp.mean()), d_spl_ci95=bootstrap_ci(dp),
+        rows.append(dict(a=la, b=lb, sr_a=float(np.mean([bool(a[e].get("success")) for e in common])),
+                         sr_b=float(np.mean([bool(b[e].get("success")) for e in common])), **_paired_stats(a, b, common),
                          collision_episodes_a=sum(c > 0 for c in coll["a"]),
                          collision_episodes_b=sum(c > 0 for c in coll["b"]),
                          contacts_a=sum(coll["a"]), contacts_b=sum(coll["b"])))
