@@ -205,9 +205,8 @@ def bench_obstacle_layer(repeat: int = 50) -> list[dict]:
     """Per monitor memory update: the layer's update (600 memory points, 400 layer cells) and the
     overlay on a 20 x 20 m map at 5 cm (the planner's map Eval); and the planner's room search (one
     escape search) where a turn in place is not clear (scripts/bench.py)."""
-    import time  # noqa: PLC0415 - bench only
-
     from models.go2.params import load_go2_params  # noqa: PLC0415
+    from systems.control.benchmarks import _timed  # noqa: PLC0415 - the control stage's bench timer
     from systems.control.collision_monitor import PointMemory  # noqa: PLC0415
     from systems.control.local_planner import PlannerMemory, local_planner_update  # noqa: PLC0415
     from systems.control.planner_config import LocalPlannerConfig  # noqa: PLC0415
@@ -228,12 +227,8 @@ def bench_obstacle_layer(repeat: int = 50) -> list[dict]:
     mem = PointMemory(points_M=P, seen_at=np.zeros(600), X_WM=(1.0, 0.0, 0.0), frame_time=5.0)
 
     def timed(fn):
-        ts = []
-        for _ in range(repeat):
-            t0 = time.perf_counter()
-            fn()
-            ts.append(time.perf_counter() - t0)
-        return float(np.median(ts)), float(np.percentile(ts, 90))
+        wall = _timed(fn, repeat)[1]
+        return float(np.median(wall)), float(np.percentile(wall, 90))
 
     up = timed(lambda: update_layer(layer, mem, cfg))
     ov = timed(lambda: overlay_points(occ, layer.points_W(cfg.resolution), layer.changed_at + 1.0))
