@@ -23,9 +23,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from models.go2.params import Go2Params, load_go2_params
 from systems.control.collision_monitor import AddCollisionMonitor, CollisionMonitorConfig
-from systems.control.obstacle_layer import NearFieldObstacleLayer, ObstacleLayerConfig
 from systems.control.grid_search import reachable_clearance
 from systems.control.local_planner_system import LocalPlanner
+from systems.control.obstacle_layer import NearFieldObstacleLayer, ObstacleLayerConfig
 from systems.control.planner_config import LocalPlannerConfig, passage_radius
 from systems.control.safety import AddSafetyFilter, SafetyConfig
 from systems.decision.instruction import NavigationTask, parse_instruction
@@ -99,11 +99,9 @@ def AddNavigator(builder: DiagramBuilder, task: NavigationTask, config: Navigato
     # With the collision monitor's obstacle layer the planner's turn check sees what the monitor
     # sees; a turn it refuses is then made after walking to where the box can turn (make_room).
     cm = config.collision_monitor
-    sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(
-        dataclasses.replace(config.navigator, selector=selector,
-                            make_room=config.navigator.make_room or (cm.enabled and cm.planner_layer))))
-    cm = config.collision_monitor
     layered = cm.enabled and cm.planner_layer
+    sel = builder.AddNamedSystem(f"{name}_selector", WaypointSelectorSystem(
+        dataclasses.replace(config.navigator, selector=selector, make_room=config.navigator.make_room or layered)))
     planner_cfg = dataclasses.replace(config.planner, room_search=True) if layered else config.planner
     planner = builder.AddNamedSystem(f"{name}_planner", LocalPlanner(planner_cfg, go2))
     mux = builder.AddNamedSystem(f"{name}_command_mux", CommandMux())
