@@ -62,7 +62,8 @@ def test_emulated_episode_with_the_remote_segmenter(tmp_path):
                          cwd=ROOT, capture_output=True, text=True, timeout=240)
     assert out.returncode == 0, out.stdout[-3000:] + out.stderr[-3000:]
     r = json.loads(out_json.read_text())["hardware"]
-    assert r["outcome"] == "success", r.get("message")
+    assert r["outcome"] == "success", {k: r.get(k) for k in ("message", "steps", "path_length_m", "dtg_m", "faults",
+                                                              "segmentation", "first_target_sighting_step")}
     seg = r["segmentation"]
     assert seg["segmenter"] == "remote" and seg["completed"] >= 20 and seg["failed"] == 0 and seg["timeouts"] == 0
     assert r["faults"].get("mapper.label_shape_mismatch", 0) == 0 and r["faults"].get("mapper.segmenter_error", 0) == 0
