@@ -449,3 +449,14 @@ def test_fuzz_header_token_edits(seed, edits):
         else:
             head[p:p] = word
     _only_format_errors(bytes(head) + body)
+
+
+def test_a_nul_byte_in_a_header_name_is_a_format_error():
+    # Found by the byte-mutation fuzz (CI, flips=[(500, 0)]): "property float \x00y" is ASCII and
+    # str.split keeps the NUL in the name, which the SplatCloud then refused as an internal error.
+    head, sep, body = FUZZ_SEED.partition(b"end_header\n")
+    for old, new in ((b"property float y\n", b"property float \x00y\n"), (b"element cam 1\n", b"element c\x00m 1\n")):
+        assert old in head
+        with pytest.raises(PlyFormatError) as exc:
+            read_ply(head.replace(old, new, 1) + sep + body)
+        assert "must be printable ASCII" in str(exc.value) and not str(exc.value).startswith("internal")

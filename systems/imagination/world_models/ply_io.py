@@ -393,6 +393,8 @@ def _parse_header(data: memoryview, max_header_bytes: int) -> _Header:
             if len(toks) != 3:
                 raise PlyFormatError(f"header line {line_no}: expected 'element <name> <count>'")
             name = toks[1]
+            if not _NAME_RE.match(name):
+                raise PlyFormatError(f"header line {line_no}: element name {name!r} must be printable ASCII")
             if any(e.name == name for e in elements):
                 raise PlyFormatError(f"header line {line_no}: duplicate element {name!r}")
             elements.append(_Element(name, _parse_count(toks[2], f"element {name!r}")))
@@ -413,6 +415,8 @@ def _parse_header(data: memoryview, max_header_bytes: int) -> _Header:
                 if len(toks) != 3:
                     raise PlyFormatError(f"header line {line_no}: expected 'property <type> <name>'")
                 prop = _Prop(toks[2], _ply_type(toks[1], line_no))
+            if not _NAME_RE.match(prop.name):  # e.g. a NUL byte: ASCII, and str.split keeps it in the name
+                raise PlyFormatError(f"header line {line_no}: property name {prop.name!r} must be printable ASCII")
             if prop.name in names_seen[el.name]:
                 raise PlyFormatError(f"header line {line_no}: duplicate property {prop.name!r}")
             names_seen[el.name].add(prop.name)
