@@ -274,3 +274,31 @@ def test_relaxed_stop_only_at_an_exhausted_approach_goal_within_the_success_boun
             # An approach point in the unknown space beyond the strip (issue 14), or the nearest
             # reachable cell.
             assert dec.goal_kind in ("target", "approach") and dec.goal_xy is not None
+
+
+def test_geodesic_distance_walks_round_a_wall_and_is_exact_on_a_straight_corridor():
+    # 0.05 m cells, 4 m x 4 m; a wall at x = 2 (two cells wide) from y = 0 to 3, open above.
+    occ = OccupancyMap(origin=(0.0, 0.0), resolution=0.05, cells=np.full((80, 80), FREE, np.uint8))
+    mask = np.ones((80, 80), bool)
+    mask[:60, 39:41] = False
+    from systems.decision.value_map import geodesic_distances
+    robot = [1.025, 1.025]  # a cell centre
+    pts = np.array([[1.025 + 0.5, 1.025], [3.025, 1.025], [1.025, 1.025]])
+    d = geodesic_distances(mask, occ, robot, pts)
+    assert d[0] == pytest.approx(0.5)  # 10 straight cells, exact
+    assert d[2] == pytest.approx(0.0)
+    # Round the wall's end, cell centre to cell centre, 8-connected: (1.025, 1.025) -> (1.925,
+    # 3.025), the last column left of the wall in the first row above it (0.9 diagonal + 1.1
+    # straight), 3 cells across (0.15), -> (3.025, 1.025) (0.95 diagonal + 1.05 straight).
+    assert d[1] == pytest.approx(2.3 + 1.85 * math.sqrt(2.0))
+    assert d[1] > 1.9  # the straight line is 2.0: the wall makes it more than twice as far
+    # No path (an enclosed cell) and off-map points fall back to the straight line, never inf.
+    mask2 = mask.copy()
+    mask2[70:72, :] = False
+    far = geodesic_distances(mask2, occ, robot, np.array([[1.0, 3.8]]), link_radius=0.0)
+    assert np.isfinite(far).all() and far[0] == pytest.approx(math.hypot(0.025, 3.8 - 1.025), abs=1e-9)
+
+
+def test_value_map_distance_option_is_checked():
+    with pytest.raises(ValueError, match="euclidean"):
+        ValueMapParams(distance="manhattan")

@@ -40,7 +40,7 @@ from systems.decision.look import LookParams, look_turn
 from systems.decision.progress import ProgressParams, ProgressState, blacklist_mask, update_progress
 from systems.decision.value_map import (ObservationValueMap, ValueMapParams, bin_landmarks,
                                         imagined_candidates, make_candidates, observation_value_map, reachable_mask,
-                                        thin_history, traversable_mask, with_imagined)
+                                        geodesic_distances, thin_history, traversable_mask, with_imagined)
 from systems.decision.waypoint_selector import Decision, SelectorParams, SelectorState, select_waypoint
 from systems.gaussians import Gaussians
 from systems.types import ImaginedFuture, OccupancyMap
@@ -136,6 +136,9 @@ def compute_value_map(*, occ: OccupancyMap | None, X_WB: RigidTransform, frontie
         extra = imagined_candidates(occ, reach, robot_xy, g.means, g.labels, g.confidences, params,
                                     hazard_categories=(categories.PIT, categories.CLUTTER))
         cand = with_imagined(cand, extra, robot_xy)
+    if params.distance == "geodesic" and len(cand.xy):
+        cand = dataclasses.replace(cand, distance=geodesic_distances(
+            reach if reach_passage is None else reach_passage, occ, robot_xy, cand.xy, params.imagined_link_radius))
     if g_obs is not None and len(g_obs):
         lm_xy, lm_w, _ = bin_landmarks(g_obs.means[:, :2], g_obs.labels, rel_by_label, params.landmark_cell)
     else:

@@ -78,6 +78,11 @@ class ValueMapParams:
     landmark_cell: float = 0.25  # m, observed landmarks are binned to cells of this size
     sigma_traj: float = 0.75  # m, revisit kernel width
     history_stride: float = 0.25  # m, history points closer than this are merged
+    # How far a candidate is from the robot, for m_act's travel discount and the frontier policy's
+    # "nearest" (Candidates.distance): "euclidean" (the straight line) or "geodesic" (the shortest
+    # 8-connected path through the reachable cells, passages included: a frontier 1 m away behind
+    # a wall is as far as the walk round it; see geodesic_distances).
+    distance: str = "euclidean"
     instruction_landmark_rel: float = 1.0  # relevance given to landmarks named in the instruction
     # Imagined candidates (used only when an imagined future is connected, i.e. the FAVM
     # variants). The paper evaluates m_aff on g in G_nav of the *fused* map, so P_t also holds
@@ -93,6 +98,10 @@ class ValueMapParams:
     imagined_obstacle_z: tuple = (0.06, 0.45)  # m, imagined primitives in this band block a point
     imagined_max_candidates: int = 150  # nearest first; bounds the FAVM's cost
     imagined_max_age_s: float = 30.0  # s, an older future adds no candidates (FavmSystemParams.max_age_s)
+
+    def __post_init__(self):
+        if self.distance not in ("euclidean", "geodesic"):
+            raise ValueError(f"ValueMapParams.distance must be 'euclidean' or 'geodesic', not {self.distance!r}")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -295,6 +304,60 @@ def imagined_candidates(occ: OccupancyMap, reachable: np.ndarray, robot_xy, img_
     out = np.asarray(out)
     order = np.argsort(np.linalg.norm(out - robot_xy, axis=1), kind="stable")
     return out[order[:params.imagined_max_candidates]]
+
+
+def geodesic_distances(mask: np.ndarray, occ: OccupancyMap, robot_xy, points_xy: np.ndarray,
+                       link_radius: float = 2.0) -> np.ndarray:
+    """Shortest-path length (m) from the robot to each point through ``mask`` (8-connected, no
+    corner cutting, cell centre to cell centre): the geodesic distance on the robot's own map.
+
+    The robot's cell, when not in the mask (hugging an obstacle), is replaced by the nearest mask
+    cell within 1 m, the straight line to it added. A point off the mask (imagined floor in
+    unknown space) gets the best path to a mask cell within ``link_radius`` plus the straight line
+    from there. A point with no such path gets its straight-line distance (never inf: the value
+    map's travel discount must stay finite), so this is never below the Euclidean distance minus
+    the cell rounding."""
+    from scipy.sparse.csgraph import dijkstra  # noqa: PLC0415 - only the geodesic option needs it
+
+    from systems.control.grid_search import grid_graph  # noqa: PLC0415 - decision may import control
+
+    robot_xy = np.asarray(robot_xy, float)
+    pts = np.asarray(points_xy, float).reshape(-1, 2)
+    euclid = np.linalg.norm(pts - robot_xy, axis=1) if len(pts) else np.zeros(0)
+    box = _bbox(mask, 1)
+    if box is None or len(pts) == 0:
+        return euclid
+    sub = mask[box]
+    r0, c0 = box[0].start, box[1].start
+    res = occ.resolution
+    graph, rr, cc, ids = grid_graph(sub, np.ones((1, 1)), res)
+    if len(rr) == 0:
+        return euclid
+    r, c = occ.world_to_cell(robot_xy)
+    d_start = np.hypot(rr + r0 - r, cc + c0 - c) * res
+    k = int(np.argmin(d_start))
+    if d_start[k] > 1.0 + res:
+        return euclid
+    field = dijkstra(graph, directed=True, indices=k) + d_start[k]
+    pr, pc = occ.world_to_cell(pts)
+    lr, lc = pr - r0, pc - c0
+    out = euclid.copy()
+    inside = (lr >= 0) & (lc >= 0) & (lr < sub.shape[0]) & (lc < sub.shape[1])
+    node = np.full(len(pts), -1)
+    node[inside] = ids[lr[inside], lc[inside]]
+    on = node >= 0
+    out[on] = np.where(np.isfinite(field[node[on]]), field[node[on]], euclid[on])
+    off = np.flatnonzero(~on)
+    if len(off):
+        cells = occ.cell_to_world(rr + r0, cc + c0)
+        fin = np.isfinite(field)
+        cells, f = cells[fin], field[fin]
+        for i in off:
+            d = np.linalg.norm(cells - pts[i], axis=1)
+            near = d <= link_radius
+            if near.any():
+                out[i] = float(np.min(f[near] + d[near]))
+    return np.maximum(out, euclid - res)
 
 
 def with_imagined(cand: Candidates, imagined_xy: np.ndarray, robot_xy) -> Candidates:
