@@ -11,7 +11,7 @@ result):
 
 * ``view_points``: navigable cells of the success region, in the start's connected component of
   the ground-truth grid, from which the Go2's head camera (models/go2/go2.yaml), turned towards the
-  target's centre, sees at least ``min_fraction`` of the target's surface samples (Habitat's
+  target's nearest instance, sees at least ``min_fraction`` of the target's surface samples (Habitat's
   ObjectNav view points, at our success distance);
 * ``visible_fraction``: the fraction of the target's surface samples seen from *some* reachable
   cell within the camera's depth range (the cells every ``view_stride`` cells, camera turned to
@@ -118,11 +118,15 @@ def success_view_points(sc: Scenario, *, min_fraction: float = MIN_FRACTION, sam
     if len(pts) == 0:
         return ViewPoints(success_cells=len(rr), view_points=0, best_fraction=0.0, stop_distance=stop_distance)
     rc = SceneRaycaster(mesh)
-    centre = np.mean([o.center[:2] for o in sc.target_objects()], axis=0)
+    centres = np.array([o.center[:2] for o in sc.target_objects()], float).reshape(-1, 2)
+
+    def aim(p):  # the camera turns to the nearest instance (a mean of several may be between them)
+        return centres[int(np.argmin(np.hypot(*(centres - p).T)))]
+
     on_target = lambda h: h.category_id == cat  # noqa: E731
     n_view, best = 0, 0.0
     for p in centers[rr, cc]:
-        frac = float(seen(rc, _camera_at(p, centre), pts, on_target).mean())
+        frac = float(seen(rc, _camera_at(p, aim(p)), pts, on_target).mean())
         best = max(best, frac)
         n_view += int(frac >= min_fraction)
     # Everything the robot could see of the target from the reachable floor, within depth range.
@@ -134,7 +138,7 @@ def success_view_points(sc: Scenario, *, min_fraction: float = MIN_FRACTION, sam
     near = np.min(np.hypot(vxy[:, None, 0] - pts[None, :, 0], vxy[:, None, 1] - pts[None, :, 1]), axis=1) <= depth_max
     vis = np.zeros(len(pts), bool)
     for p in vxy[near]:
-        vis |= seen(rc, _camera_at(p, centre), pts, on_target)
+        vis |= seen(rc, _camera_at(p, aim(p)), pts, on_target)
     gap = math.inf
     if vis.any():
         rxy = centers[reach]
