@@ -36,6 +36,7 @@ from scipy import ndimage
 
 from models.go2.params import load_go2_params
 from scenes.generator.checks import camera_pose, seen
+from scenes.generator.occlusion import _sample_triangles as sample_triangles
 from scenes.grid import build_nav_grid, ground_truth_radius
 from scenes.ground_truth import success_mask
 from scenes.mesh import SceneRaycaster, scenario_mesh
@@ -73,18 +74,12 @@ class ViewPoints:
 
 
 def _target_samples(mesh, category_id: int, n: int) -> np.ndarray:
+    """``n`` area-weighted samples on the target category's triangles (the generator's sampler,
+    seeded: the same points every call)."""
     mask = mesh.category_ids == category_id
-    tris = mesh.triangles[mask]
-    if len(tris) == 0:
+    if not mask.any():
         return np.zeros((0, 3))
-    v = mesh.vertices[tris]
-    area = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-    rng = np.random.default_rng(0)
-    k = rng.choice(len(tris), size=n, p=area / area.sum())
-    a, b = rng.random(n), rng.random(n)
-    flip = a + b > 1
-    a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
-    return v[k, 0] + a[:, None] * (v[k, 1] - v[k, 0]) + b[:, None] * (v[k, 2] - v[k, 0])
+    return sample_triangles(mesh, mask, n, np.random.default_rng(0))
 
 
 def _camera_at(xy, towards) -> np.ndarray:
