@@ -383,27 +383,3 @@ def test_excluded_frontiers_are_readmitted_fewest_exclusions_first_held_then_loo
     hits = readmitted_frontiers(xy, front, (2.0, 2.0), reached_xy=((1.0, 5.0),), abandoned_xy=((4.0, 1.0),),
                                 blacklist_xy=((4.1, 1.0),), radius=0.75, blacklist_radius=0.6)
     assert hits.tolist() == [False, True, False, False]  # 1 hit beats 2 (abandoned + blacklisted)
-
-
-def test_coverage_after_n_decisions_switches_the_value_map_to_the_nearest_frontier():
-    """NavigatorParams.coverage_after_decisions: up to N decisions the value map's best candidate,
-    after them (no verified target) the nearest frontier, as the frontier policy chooses."""
-    from systems.control.local_planner import PlannerStatus
-    from systems.decision.navigator_system import NavigatorParams, NavigatorState, navigator_step
-    from systems.decision.value_map import Candidates
-
-    base = _navigator_inputs()  # robot at (1, 1)
-    xy = np.array([[5.0, 5.0], [2.0, 1.0], [3.0, 3.0]])  # a far frontier, a near one, a lattice point
-    cand = Candidates(xy=xy, is_frontier=np.array([True, True, False]), distance=np.linalg.norm(xy - base.robot_xy, axis=1))
-    vm = dataclasses.replace(base, value_map=dataclasses.replace(base.value_map, candidates=cand,
-                                                                 m_bar=np.array([1.0, 0.2, 0.5])))
-    tracking = PlannerStatus(status="tracking")
-    params = NavigatorParams(initial_spin_decisions=0, coverage_after_decisions=2)
-    st, goals = NavigatorState(), []
-    for k in range(4):
-        st = dataclasses.replace(st, selector=dataclasses.replace(st.selector, goal_kind="none", goal_xy=None))
-        st, goal, _ = navigator_step(st, vm=vm, favm=None, detections=[], params=params, time=0.5 * k, planner=tracking)
-        goals.append(tuple(goal.xy))
-    assert goals[:2] == [(5.0, 5.0)] * 2  # the value map's argmax
-    assert goals[2:] == [(2.0, 1.0)] * 2  # then the nearest frontier
-    assert NavigatorParams().coverage_after_decisions is None  # off by default

@@ -380,12 +380,6 @@ class NavigatorParams:
     # obstacle layer (diagrams.navigator), whose near-field points make turn_clear honest.
     make_room: bool = False
     make_room_decisions: int = 8
-    # Coverage late in an episode (issue 14, version 14; None = off): after this many decisions
-    # without a verified target the value_map policy chooses its exploration waypoint as the
-    # frontier policy does (the nearest frontier not excluded, re-admission as for "frontier"),
-    # the value map's semantic choices early, systematic coverage in the tail where its
-    # `wander_never_seen` failures are.
-    coverage_after_decisions: int | None = None
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -617,10 +611,6 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
             st.last_goal = NavigationGoal(xy=None, stop=False, timestamp=time)
             st.selector = dataclasses.replace(st.selector, goal_kind="look", goal_xy=None)
             return st, st.last_goal, st.look_sign
-    policy = params.policy
-    if (policy == "value_map" and params.coverage_after_decisions is not None
-            and st.decision_count > params.coverage_after_decisions and targets is None):
-        policy = "frontier"
     excluded = np.zeros(len(cand.xy), bool)
     if st.reached_goals and len(cand.xy):
         rg = np.asarray(st.reached_goals, float)
@@ -634,7 +624,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         excluded |= blacklist_mask(st.progress, cand.xy, "explore", params.progress.blacklist_radius)
     revealing = cand.is_frontier | cand.imagined_mask() if len(cand.xy) else np.zeros(0, bool)
     readmit = None
-    if policy in params.readmit_policies and policy != "random" and revealing.any() and \
+    if params.policy in params.readmit_policies and params.policy != "random" and revealing.any() and \
             not (revealing & ~excluded).any():
         bl = [e.xy for e in st.progress.blacklist if e.kind == "explore"]
         readmit = readmitted_frontiers(cand.xy, revealing, vm.robot_xy, reached_xy=st.reached_goals,
@@ -651,13 +641,13 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
         st.readmit_xy = None
     if excluded.all():
         excluded[:] = False  # nothing left: allow revisits rather than stand still
-    if policy == "value_map" and params.explore_candidates == "frontiers" and len(cand.xy):
+    if params.policy == "value_map" and params.explore_candidates == "frontiers" and len(cand.xy):
         # Waypoints that can reveal something: frontiers and imagined floor behind occluders.
         if (revealing & ~excluded).any():
             excluded = excluded | ~revealing
-    if favm is not None and favm.result is not None and policy == "value_map":
+    if favm is not None and favm.result is not None and params.policy == "value_map":
         m_fa = favm.result.terms.m_fa
-    if policy == "frontier" and len(cand.xy):
+    if params.policy == "frontier" and len(cand.xy):
         j = _frontier_choice(vm, excluded)
         m_bar = np.zeros(len(cand.xy))
         if j >= 0:
@@ -708,7 +698,7 @@ def navigator_step(st: NavigatorState, *, vm: ValueMapOutput, favm: FavmOutput |
                                           target_excluded_xy=np.asarray(target_bl, float).reshape(-1, 2),
                                           closest_exhausted=any(e.kind == "closest" for e in st.progress.blacklist),
                                           is_frontier=cand.is_frontier, stop_pending=st.stop_votes > 0,
-                                          commit=(policy == "value_map" and not
+                                          commit=(params.policy == "value_map" and not
                                                   (m_fa is not None and favm.age_s <= params.decision_period)))
     if (prev.goal_kind == "explore" and prev.goal_xy is not None
             and np.linalg.norm(prev.goal_xy - vm.robot_xy) > params.selector.reach_radius
