@@ -75,14 +75,12 @@ def main(argv=None) -> int:
                     help="paired table of group B against group A, all episodes and viewable ones (repeatable)")
     args = ap.parse_args(argv)
     try:
+        dirs = [check_dir(text, "results folder") for text in args.results_dirs]
         lines = []
-        for k, text in enumerate(args.results_dirs):
-            dk = check_dir(text, "results folder")
-            f = dk / "results.jsonl"
-            if not f.is_file():
+        for dk in dirs:
+            if not (dk / "results.jsonl").is_file():
                 raise UsageError(f"results folder {dk}: no results.jsonl")
-            lines += read_results(f)
-            d = dk if k == 0 else d
+            lines += read_results(dk / "results.jsonl")
         results = [r for r in latest_results(lines) if "episode_id" in r]
         labels = {group_label(r) for r in results}
         pairs = []
@@ -94,11 +92,15 @@ def main(argv=None) -> int:
             pairs.append((a, b))
     except UsageError as e:
         return fail("view_points.py", e)
-    vp = view_points_of(d, results)
-    n_ep = len(vp)
-    print(f"{n_ep} episodes: {sum(not v['viewable'] for v in vp.values())} without a view point in the success "
-          f"region, {sum(not v['stoppable'] for v in vp.values())} where no reachable cell is within "
-          f"{next(iter(vp.values()))['stop_distance'] if vp else 0.95} m of visible target surface\n")
+    from evaluation.inspect import InspectError  # noqa: PLC0415
+
+    try:
+        vp = view_points_of(dirs[0], results)
+    except InspectError as e:  # an episode the manifest does not hold, a scene that will not rebuild
+        return fail("view_points.py", e)
+    print(f"{len(vp)} episodes: {sum(not v['viewable'] for v in vp.values())} without a view point in the success "
+          f"region, {sum(not v['stoppable'] for v in vp.values())} where no reachable cell is within the STOP "
+          f"distance of visible target surface\n")
     print(group_table(results, vp))
     for a, b in pairs:
         viewable = [r for r in results if vp[r["episode_id"]]["viewable"]]
