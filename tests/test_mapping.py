@@ -17,7 +17,8 @@ from systems.perception.detections import verified_detections
 from systems.perception.frontiers import extract_frontiers
 from systems.perception.mapper_config import FAULT_KINDS, FLOOR, OBST, MapperConfig, resolve_target_id
 from systems.perception.mapping import empty_mapper_state, integrate_frame
-from systems.perception.observation import FrameObservation, backproject_depth, fit_floor_plane, transform_points
+from systems.perception.observation import (FrameObservation, backproject_depth, fit_floor_plane, observe_frame,
+                                            transform_points)
 from systems.perception.occupancy import new_grid, occupancy_map, update_occupancy
 from systems.perception.voxel_map import empty_voxel_map, gaussians_from_voxels, integrate_points
 from systems.gaussians import (SOURCE_IMG, Gaussians, concat_gaussians, gaussians_problems, make_gaussians,
@@ -269,10 +270,44 @@ def test_a_surface_too_close_to_measure_is_no_drop():
     occ = occupancy_map(integrate_frame(empty_mapper_state(cfg), frame, cfg).grid)
     assert not np.any(cells_in(occ, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)  # behind the close surface
     without = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
-                     negative_noreturn_near_margin=0.0,
-                     negative_noreturn_needs_floor=False)  # the old rule: every zero ray aimed at the floor
+                     negative_noreturn_near_margin=0.0, negative_noreturn_needs_floor=False,
+                     negative_noreturn_floor_below=False)  # the old rule: every zero ray aimed at the floor
     occ_old = occupancy_map(integrate_frame(empty_mapper_state(without), frame, without).grid)
     assert np.any(cells_in(occ_old, 1.7, 2.8, -0.1, 0.1) == NEGATIVE)
+
+
+def test_a_too_close_surface_beside_the_floor_is_no_drop():
+    # Issue 14: the camera beside a sofa's arm. The right part of the image returns nothing down to
+    # its bottom edge (the arm, nearer than depth_min, and nothing nearer than depth_min + margin
+    # around it), the left part sees the floor: the blank region touches floor returns only
+    # sideways. Occlusion episodes (no pits) ended with up to 900 NEGATIVE cells from this. A drop
+    # has the seen floor *below* it in its column (test_no_return_rays_aimed_at_the_floor_mark_a_drop).
+    X_WC = camera_pose(0.0, 0.0, 0.0)
+    v = np.arange(H) + 0.5
+    ray_down = (v - K[1, 2]) / K[1, 1]
+    with np.errstate(divide="ignore"):
+        d_floor = np.where(ray_down > 0, 0.45 / ray_down, 0.0)
+    depth = np.tile(np.where(d_floor < 4.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    depth[:, W // 3:] = 0.0  # the arm fills the right two thirds, every row
+    frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
+    cfg = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0)
+    obs = observe_frame(depth, K, X_WC, cfg)
+    assert len(obs.noreturn_floor_xy) == 0
+    occ = occupancy_map(integrate_frame(empty_mapper_state(cfg), frame, cfg).grid)
+    assert not np.any(occ.cells == NEGATIVE)
+    sideways = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
+                      negative_noreturn_floor_below=False)  # the rule before: contact on any side
+    occ_old = occupancy_map(integrate_frame(empty_mapper_state(sideways), frame, sideways).grid)
+    assert np.sum(occ_old.cells == NEGATIVE) > 100
+    # A drop beyond the floor in the same columns is still one (the floor below it in its column).
+    depth2 = np.tile(np.where(d_floor < 1.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    depth2[:, W // 3:] = 0.0
+    obs2 = observe_frame(depth2, K, X_WC, cfg)
+    assert len(obs2.noreturn_floor_xy) > 0
+    # ... only in the columns with the floor below it (the left third: image left is world +y),
+    # and beyond the seen floor.
+    xy = obs2.noreturn_floor_xy
+    assert np.all(xy[:, 1] > 0.0) and np.all(xy[:, 0] > 1.4)
 
 
 def test_stale_occupied_cell_is_revised_by_later_floor_sightings():
@@ -618,6 +653,6 @@ def test_a_blinded_view_with_no_floor_in_it_is_no_drop():
     occ = occupancy_map(integrate_frame(empty_mapper_state(with_rule), frame, with_rule).grid)
     assert not np.any(occ.cells == NEGATIVE)
     without = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0,
-                     negative_noreturn_needs_floor=False)
+                     negative_noreturn_needs_floor=False, negative_noreturn_floor_below=False)
     occ_old = occupancy_map(integrate_frame(empty_mapper_state(without), frame, without).grid)
     assert np.any(occ_old.cells == NEGATIVE)

@@ -63,6 +63,9 @@ class MapperConfig:
     # A no-return region counts as a drop only where it touches floor returns of the same frame
     # (8-connected in the strided image): a hole in the seen floor, not a blinded view (issue 14 v7).
     negative_noreturn_needs_floor: bool = True
+    # ... and only where the nearest return below it in its image column is floor: a hole in the
+    # floor ahead, not a too-close surface beside the seen floor (observation._floor_below, issue 14).
+    negative_noreturn_floor_below: bool = True
     # --- Gaussians (voxel hash) ---
     voxel_size: float = 0.05  # m, edge of a G_obs voxel
     max_primitives: int = 400_000  # hard bound on |G_obs| after every frame

@@ -57,6 +57,29 @@ def _touching_floor(no_ret: np.ndarray, floor: np.ndarray) -> np.ndarray:
     return no_ret & np.isin(lab, good[good > 0])
 
 
+def _floor_below(no_ret: np.ndarray, grid_class: np.ndarray) -> np.ndarray:
+    """``no_ret`` only where the nearest valid return *below* the pixel in its (strided) image
+    column is a floor return.
+
+    A drop is a hole in the floor ahead: going down its column from a no-return pixel one meets
+    the floor in front of the hole. A surface nearer than the minimum range (the camera beside a
+    sofa's arm, a table leg in front of the lens) blanks whole columns down to the image's bottom
+    edge, or lies in front of whatever is below it, and only touches the floor sideways; the
+    8-connected contact of ``_touching_floor`` counted that sideways contact as a hole (issue 14:
+    11 % of occlusion episodes, a family without a single pit, ended with NEGATIVE cells, up to
+    900 of them, on free floor beside furniture the camera came close to)."""
+    if not no_ret.any():
+        return no_ret
+    hh, ww = grid_class.shape
+    valid = grid_class >= 0  # -1: no point in this pixel
+    idx = np.where(valid, np.arange(hh)[:, None], hh)
+    suffix = np.minimum.accumulate(idx[::-1], axis=0)[::-1]  # first valid row at or below each row
+    below = np.full((hh, ww), hh)
+    below[:-1] = suffix[1:]
+    cls_below = grid_class[np.minimum(below, hh - 1), np.arange(ww)[None, :]]
+    return no_ret & (below < hh) & (cls_below == FLOOR)
+
+
 @functools.lru_cache(maxsize=8)
 def _unit_depth_rays(K_bytes: bytes, height: int, width: int, stride: int, offset: float) -> np.ndarray:
     """K^-1 [u, v, 1] for the strided pixel grid (read-only, memoised: a pure function of its key).
@@ -270,6 +293,8 @@ def observe_frame(depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray, config: Ma
         no_ret = _without_too_close(no_ret, dd, c.depth_min + c.negative_noreturn_near_margin)
         if c.negative_noreturn_needs_floor and no_ret.shape == (hh, ww):
             no_ret = _touching_floor(no_ret, grid_class.reshape(hh, ww) == FLOOR)
+        if c.negative_noreturn_floor_below and no_ret.shape == (hh, ww):
+            no_ret = _floor_below(no_ret, grid_class.reshape(hh, ww))
         # Depth (along the optical axis; rays have z_C = 1) at which each ray meets the floor.
         ray_dz = rays @ R[2, :]
         with np.errstate(divide="ignore"):
