@@ -232,14 +232,20 @@ def test_returns_below_the_floor_mark_a_trench_negative():
     assert not np.any(cells_in(occ, 2.45, 6, -6, 6) == NEGATIVE)
 
 
-def test_no_return_rays_aimed_at_the_floor_mark_a_drop():
-    # Synthetic: the lower image half sees the floor up to 1.5 m, rows aimed beyond return nothing.
-    X_WC = camera_pose(0.0, 0.0, 0.0)
+def floor_depth(floor_range: float) -> np.ndarray:
+    """Depth image of a level camera 0.45 m above an open floor: floor returns up to
+    ``floor_range`` m (depth along the optical axis), no return (0) beyond and above the horizon."""
     v = np.arange(H) + 0.5
     ray_down = (v - K[1, 2]) / K[1, 1]  # y_C per unit depth; the floor is 0.45 m below
     with np.errstate(divide="ignore"):
         d_floor = np.where(ray_down > 0, 0.45 / ray_down, 0.0)
-    depth = np.tile(np.where(d_floor < 1.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    return np.tile(np.where(d_floor < floor_range, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+
+
+def test_no_return_rays_aimed_at_the_floor_mark_a_drop():
+    # Synthetic: the lower image half sees the floor up to 1.5 m, rows aimed beyond return nothing.
+    X_WC = camera_pose(0.0, 0.0, 0.0)
+    depth = floor_depth(1.5)
     frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
     for noreturn, expect_neg in [(False, False), (True, True)]:
         cfg = config(negative_from_invalid_rays=noreturn, negative_invalid_max_range=3.0)
@@ -256,11 +262,7 @@ def test_a_surface_too_close_to_measure_is_no_drop():
     # must not put pit evidence on the floor behind it; a real drop (zeros beyond far floor
     # returns, test above) still does.
     X_WC = camera_pose(0.0, 0.0, 0.0)
-    v = np.arange(H) + 0.5
-    ray_down = (v - K[1, 2]) / K[1, 1]
-    with np.errstate(divide="ignore"):
-        d_floor = np.where(ray_down > 0, 0.45 / ray_down, 0.0)
-    depth = np.tile(np.where(d_floor < 1.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    depth = floor_depth(1.5)
     cfg = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0)
     # A surface filling the middle columns: too close (0) in its centre, 0.25 m at its rim.
     c0, c1 = W // 2 - W // 8, W // 2 + W // 8
@@ -283,11 +285,7 @@ def test_a_too_close_surface_beside_the_floor_is_no_drop():
     # sideways. Occlusion episodes (no pits) ended with up to 900 NEGATIVE cells from this. A drop
     # has the seen floor *below* it in its column (test_no_return_rays_aimed_at_the_floor_mark_a_drop).
     X_WC = camera_pose(0.0, 0.0, 0.0)
-    v = np.arange(H) + 0.5
-    ray_down = (v - K[1, 2]) / K[1, 1]
-    with np.errstate(divide="ignore"):
-        d_floor = np.where(ray_down > 0, 0.45 / ray_down, 0.0)
-    depth = np.tile(np.where(d_floor < 4.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    depth = floor_depth(4.5)
     depth[:, W // 3:] = 0.0  # the arm fills the right two thirds, every row
     frame = RgbdFrame(depth=depth, K=K, X_WC=X_WC, timestamp=0.0)
     cfg = config(negative_from_invalid_rays=True, negative_invalid_max_range=3.0)
@@ -300,7 +298,7 @@ def test_a_too_close_surface_beside_the_floor_is_no_drop():
     occ_old = occupancy_map(integrate_frame(empty_mapper_state(sideways), frame, sideways).grid)
     assert np.sum(occ_old.cells == NEGATIVE) > 100
     # A drop beyond the floor in the same columns is still one (the floor below it in its column).
-    depth2 = np.tile(np.where(d_floor < 1.5, d_floor, 0.0)[:, None], (1, W)).astype(np.float32)
+    depth2 = floor_depth(1.5)
     depth2[:, W // 3:] = 0.0
     obs2 = observe_frame(depth2, K, X_WC, cfg)
     assert len(obs2.noreturn_floor_xy) > 0
