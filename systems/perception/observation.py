@@ -73,9 +73,8 @@ def _floor_below(no_ret: np.ndarray, grid_class: np.ndarray) -> np.ndarray:
     hh, ww = grid_class.shape
     valid = grid_class >= 0  # -1: no point in this pixel
     idx = np.where(valid, np.arange(hh)[:, None], hh)
-    suffix = np.minimum.accumulate(idx[::-1], axis=0)[::-1]  # first valid row at or below each row
-    below = np.full((hh, ww), hh)
-    below[:-1] = suffix[1:]
+    # First valid row at or below each row: strictly below for a no-return pixel (never valid).
+    below = np.minimum.accumulate(idx[::-1], axis=0)[::-1]
     cls_below = grid_class[np.minimum(below, hh - 1), np.arange(ww)[None, :]]
     return no_ret & (below < hh) & (cls_below == FLOOR)
 
