@@ -46,6 +46,7 @@ CASES = [
     ("report.py", [f"{T}/nodir"], "nodir"),
     ("compare_runs.py", [f"{T}/nodir", f"{T}/nodir"], "nodir"),
     ("view_points.py", [f"{T}/nodir"], "nodir"),
+    ("map_errors.py", [f"{T}/nodir"], "nodir"),
     ("planner_feasibility.py", [f"{T}/nodir", "--json", f"{T}/o.json"], "nodir"),
     ("replay.py", [f"{T}/nope.rec", "--out", f"{T}/r.json"], "nope.rec"),
     ("replay.py", [f"{T}/nope.rec", "--variant", "bogus", "--out", f"{T}/r.json"], "'bogus'"),
